@@ -1,0 +1,76 @@
+"""Backward spatial sweep tip -> root: internal wrench field Lambda(X) (paper eqs 20-23, sec. VI step 2).
+
+Sign convention.  As printed, (20)-(21) give Lambda(0) = -F_- while (22) gives Lambda(0) = +F_j; they
+do not agree.  warpmoth uses one convention throughout:
+
+    Lambda(X) = wrench exerted by the inboard part [0, X] on the outboard part [X, l], in the frame of X,
+
+so that Lambda(0) = F_j (the thorax -> wing wrench of (6)/(7)/(22)) and Lambda(l) = 0 (23).  The balance
+of the slice [X, X+dX] then reads
+
+    Lambda' = ad*_xi Lambda - (M eta_dot - ad*_eta(M eta) - F_bar),                    (20, this sign)
+
+i.e. (20) with Lambda -> -Lambda.  It is integrated from the tip with the trapezoidal rule, transporting
+with the exact node-to-node transform; with the trapezoidal reductions (24)-(26) of the forward sweep
+the closure Lambda(0) = F_j then holds to round-off (a discrete identity), and Lambda(X) converges to
+the continuous field at second order in 1/N.  The angular part of Lambda is the torsion (s) and bending
+(n, a) torque field.
+"""
+
+
+import functools
+import types
+
+import warp as wp
+
+from .spatial import spatial
+
+
+@functools.lru_cache(maxsize=None)
+def backward_sweep(S):
+    sp = spatial(S)
+    vec3, vec6, mat33, mat66 = sp.vec3, sp.vec6, sp.mat33, sp.mat66
+    half = S(0.5)
+
+    @wp.func
+    def inertial_minus_external(M: mat66, eta: vec6, etadot: vec6, F: vec6) -> vec6:
+        """M eta_dot - ad*_eta(M eta) - F_bar: the source of (20) per unit length."""
+        return M * etadot - sp.coad(eta, M * eta) - F
+
+    @wp.kernel(module="unique")
+    def wing_internal_wrench(
+        n_nodes: int, params_span: wp.array(dtype=S),
+        etadot_joint: wp.array2d(dtype=vec6),
+        node_R: wp.array3d(dtype=mat33), node_p: wp.array3d(dtype=vec3), node_eta: wp.array3d(dtype=vec6),
+        node_zeta: wp.array3d(dtype=vec6), node_F: wp.array3d(dtype=vec6), node_M: wp.array3d(dtype=mat66),
+        Lam: wp.array3d(dtype=vec6), Lam_root: wp.array2d(dtype=vec6),
+    ):
+        """Lambda at every node (eq 20 with Lambda(l) = 0, eq 23) and Lambda(0) carried to the joint frame j (eq 22)."""
+        b, w = wp.tid()
+        dX = params_span[b] / S(n_nodes - 1)
+        edj = etadot_joint[b, w]
+        last = n_nodes - 1
+        Rn = node_R[b, w, last]
+        pn = node_p[b, w, last]
+        ed = sp.twist_to_child(Rn, pn, edj) + node_zeta[b, w, last]
+        f_next = inertial_minus_external(node_M[b, w, last], node_eta[b, w, last], ed, node_F[b, w, last])
+        lam = vec6()
+        Lam[b, w, last] = lam
+        for k in range(last):
+            i = last - 1 - k
+            Ri = node_R[b, w, i]
+            pi = node_p[b, w, i]
+            ed = sp.twist_to_child(Ri, pi, edj) + node_zeta[b, w, i]
+            f_i = inertial_minus_external(node_M[b, w, i], node_eta[b, w, i], ed, node_F[b, w, i])
+            # pose of node i+1 in node i: T = g_i^-1 g_i+1
+            Rt = wp.transpose(Ri)
+            RT = Rt * Rn
+            pT = Rt * (pn - pi)
+            lam = sp.wrench_to_parent(RT, pT, lam + half * dX * f_next) + half * dX * f_i
+            Lam[b, w, i] = lam
+            Rn = Ri
+            pn = pi
+            f_next = f_i
+        Lam_root[b, w] = sp.wrench_to_parent(node_R[b, w, 0], node_p[b, w, 0], lam)
+
+    return types.SimpleNamespace(wing_internal_wrench=wing_internal_wrench)

@@ -1,0 +1,213 @@
+"""Spatial (SE(3)) algebra as Warp functions, paper appendix eqs (28)-(30).
+
+Conventions (used everywhere in warpmoth):
+- twist  eta = (V, Omega): linear part first, angular second, expressed in the moving frame (eq 2, 14);
+- wrench F = (f, m): force first, moment second, dual to twists (power = eta . F);
+- a pose g = (R, p) is the frame of a child expressed in its parent (eq 28);
+- Ad_g maps child twists to the parent (eq 29, written for g^{-1} in the paper), Ad*_g = Ad_g^T (duality);
+- ad_eta = [[Omega^, V^], [0, Omega^]] (eq 30), ad*_eta = ad_eta^T.
+Warp's own ``spatial_vector`` helpers use (angular, linear) order and are not used here.
+
+Functions are built once per scalar type (float32 / float64) by :func:`spatial`.
+"""
+
+
+import functools
+import types
+
+import warp as wp
+
+
+def scalar_types(S):
+    """Vector/matrix types of scalar type S: vec3, vec4, vec6, mat33, mat66."""
+    if S == wp.float64:
+        return wp.vec3d, wp.vec4d, wp.types.vector(6, wp.float64), wp.mat33d, wp.types.matrix((6, 6), wp.float64)
+    return wp.vec3f, wp.vec4f, wp.types.vector(6, wp.float32), wp.mat33f, wp.types.matrix((6, 6), wp.float32)
+
+
+@functools.lru_cache(maxsize=None)
+def spatial(S):
+    """Namespace of spatial-algebra @wp.func's for scalar type S."""
+    vec3, vec4, vec6, mat33, mat66 = scalar_types(S)
+    zero = S(0.0)
+    one = S(1.0)
+
+    @wp.func
+    def lin(x: vec6) -> vec3:
+        """Linear part V of a twist (or force f of a wrench)."""
+        return vec3(x[0], x[1], x[2])
+
+    @wp.func
+    def ang(x: vec6) -> vec3:
+        """Angular part Omega of a twist (or moment m of a wrench)."""
+        return vec3(x[3], x[4], x[5])
+
+    @wp.func
+    def join(a: vec3, b: vec3) -> vec6:
+        """(linear, angular) -> 6-vector."""
+        return vec6(a[0], a[1], a[2], b[0], b[1], b[2])
+
+    @wp.func
+    def hat(v: vec3) -> mat33:
+        """Skew matrix v^ with v^ b = v x b (footnote 1)."""
+        return mat33(zero, -v[2], v[1], v[2], zero, -v[0], -v[1], v[0], zero)
+
+    @wp.func
+    def rot_axis(axis: int, q: S) -> mat33:
+        """Rotation by angle q about local axis 0 (x / s), 1 (y / n) or 2 (z / a)."""
+        c = wp.cos(q)
+        s = wp.sin(q)
+        if axis == 0:
+            return mat33(one, zero, zero, zero, c, -s, zero, s, c)
+        if axis == 1:
+            return mat33(c, zero, s, zero, one, zero, -s, zero, c)
+        return mat33(c, -s, zero, s, c, zero, zero, zero, one)
+
+    @wp.func
+    def unit_axis(axis: int) -> vec3:
+        if axis == 0:
+            return vec3(one, zero, zero)
+        if axis == 1:
+            return vec3(zero, one, zero)
+        return vec3(zero, zero, one)
+
+    @wp.func
+    def twist_to_parent(R: mat33, p: vec3, x: vec6) -> vec6:
+        """Ad_g x for g = (R, p): child twist -> parent frame (eq 29)."""
+        w = R * ang(x)
+        return join(R * lin(x) + wp.cross(p, w), w)
+
+    @wp.func
+    def twist_to_child(R: mat33, p: vec3, x: vec6) -> vec6:
+        """Ad_{g^-1} x: parent twist -> child frame (eq 2: eta_j = Ad_{jg_o} eta_o)."""
+        Rt = wp.transpose(R)
+        return join(Rt * (lin(x) - wp.cross(p, ang(x))), Rt * ang(x))
+
+    @wp.func
+    def wrench_to_child(R: mat33, p: vec3, F: vec6) -> vec6:
+        """Ad*_g F = Ad_g^T F: parent wrench -> child frame (appendix)."""
+        Rt = wp.transpose(R)
+        return join(Rt * lin(F), Rt * (ang(F) - wp.cross(p, lin(F))))
+
+    @wp.func
+    def wrench_to_parent(R: mat33, p: vec3, F: vec6) -> vec6:
+        """Ad*_{g^-1} F = Ad_{g^-1}^T F: child wrench -> parent frame (eq 5, 11-12, 24-26)."""
+        f = R * lin(F)
+        return join(f, R * ang(F) + wp.cross(p, f))
+
+    @wp.func
+    def ad(eta: vec6, x: vec6) -> vec6:
+        """ad_eta x (eq 30)."""
+        V = lin(eta)
+        W = ang(eta)
+        return join(wp.cross(W, lin(x)) + wp.cross(V, ang(x)), wp.cross(W, ang(x)))
+
+    @wp.func
+    def coad(eta: vec6, F: vec6) -> vec6:
+        """ad*_eta F = ad_eta^T F (eq 20, 26)."""
+        V = lin(eta)
+        W = ang(eta)
+        return join(-wp.cross(W, lin(F)), -wp.cross(V, lin(F)) - wp.cross(W, ang(F)))
+
+    @wp.func
+    def twist_to_child_matrix(R: mat33, p: vec3) -> mat66:
+        """The 6x6 matrix of Ad_{g^-1} (eq 29)."""
+        Rt = wp.transpose(R)
+        B = -(Rt * hat(p))
+        A = mat66()
+        for i in range(3):
+            for j in range(3):
+                A[i, j] = Rt[i, j]
+                A[i, j + 3] = B[i, j]
+                A[i + 3, j + 3] = Rt[i, j]
+        return A
+
+    @wp.func
+    def congruence(A: mat66, M: mat66) -> mat66:
+        """A^T M A: an inertia moved with the twist map A (eq 11, 24)."""
+        return wp.transpose(A) * (M * A)
+
+    @wp.func
+    def rigid_inertia(m: S, ms: vec3, I: mat33) -> mat66:
+        """6x6 inertia (eq 8): [[m 1, -ms^], [ms^, I]] with I about the frame origin."""
+        H = hat(ms)
+        M = mat66()
+        for i in range(3):
+            M[i, i] = m
+            for j in range(3):
+                M[i, j + 3] = -H[i, j]
+                M[i + 3, j] = H[i, j]
+                M[i + 3, j + 3] = I[i, j]
+        return M
+
+    @wp.func
+    def spd_solve6(A: mat66, b: vec6) -> vec6:
+        """Solve A x = b for symmetric positive definite 6x6 A (Cholesky), used for eq (10)."""
+        L = mat66()
+        for j in range(6):
+            s = A[j, j]
+            for k in range(j):
+                s = s - L[j, k] * L[j, k]
+            d = wp.sqrt(s)
+            L[j, j] = d
+            for i in range(j + 1, 6):
+                t = A[i, j]
+                for k in range(j):
+                    t = t - L[i, k] * L[j, k]
+                L[i, j] = t / d
+        y = vec6()
+        for i in range(6):
+            t = b[i]
+            for k in range(i):
+                t = t - L[i, k] * y[k]
+            y[i] = t / L[i, i]
+        x = vec6()
+        for ii in range(6):
+            i = 5 - ii
+            t = y[i]
+            for k in range(i + 1, 6):
+                t = t - L[k, i] * x[k]
+            x[i] = t / L[i, i]
+        return x
+
+    @wp.func
+    def quat_to_rot(q: vec4) -> mat33:
+        """Rotation matrix of a unit quaternion q = (w, x, y, z)."""
+        w = q[0]
+        x = q[1]
+        y = q[2]
+        z = q[3]
+        two = S(2.0)
+        return mat33(one - two * (y * y + z * z), two * (x * y - w * z), two * (x * z + w * y),
+                     two * (x * y + w * z), one - two * (x * x + z * z), two * (y * z - w * x),
+                     two * (x * z - w * y), two * (y * z + w * x), one - two * (x * x + y * y))
+
+    @wp.func
+    def quat_rate(q: vec4, W: vec3) -> vec4:
+        """dq/dt = q (x) (0, Omega) / 2 for body angular velocity Omega."""
+        h = S(0.5)
+        return vec4(h * (-q[1] * W[0] - q[2] * W[1] - q[3] * W[2]),
+                    h * (q[0] * W[0] + q[2] * W[2] - q[3] * W[1]),
+                    h * (q[0] * W[1] + q[3] * W[0] - q[1] * W[2]),
+                    h * (q[0] * W[2] + q[1] * W[1] - q[2] * W[0]))
+
+    @wp.func
+    def harmonic_law(c: wp.array2d(dtype=S), base: int, b: int, w: S, t: S) -> vec3:
+        """(value, d/dt, d2/dt2) of offset + sum_n a_n cos(n w t) + b_n sin(n w t), n = 1..3 (rows base..base+6)."""
+        v = c[base, b]
+        dv = zero
+        ddv = zero
+        for n in range(1, 4):
+            an = c[base + n, b]
+            bn = c[base + 3 + n, b]
+            nw = S(float(n)) * w
+            cs = wp.cos(nw * t)
+            sn = wp.sin(nw * t)
+            v = v + an * cs + bn * sn
+            dv = dv + nw * (bn * cs - an * sn)
+            ddv = ddv - nw * nw * (an * cs + bn * sn)
+        return vec3(v, dv, ddv)
+
+    ns = types.SimpleNamespace(**{k: v for k, v in locals().items() if isinstance(v, wp.Function)})
+    ns.vec3, ns.vec4, ns.vec6, ns.mat33, ns.mat66, ns.S = vec3, vec4, vec6, mat33, mat66, S
+    return ns

@@ -1,0 +1,313 @@
+"""Scene files: schema, loading, validation and overrides.
+
+A scene is a TOML file in SI units (angles in degrees where the key says ``_deg``).  Every key is
+declared in :data:`SCHEMA`; anything else is refused before a kernel runs, with a message that names
+the key, the value and what is allowed.  Keys marked *per-instance* may also be given as arrays with
+a leading batch dimension to :class:`warpmoth.Simulator` (design scans).
+"""
+
+from __future__ import annotations
+
+import copy
+import difflib
+import math
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any, Callable
+
+try:  # Python >= 3.11
+    import tomllib
+except ModuleNotFoundError:  # pragma: no cover
+    import tomli as tomllib
+
+import numpy as np
+
+MAX_HARMONICS = 3  # Fourier harmonics per time law (the paper's laws use the first one)
+
+
+class SceneError(ValueError):
+    """A scene value (or API argument) that is not allowed; the message names key, value and rule."""
+
+
+@dataclass(frozen=True)
+class Spec:
+    kind: str  # float | int | bool | choice | vec3 | list
+    default: Any
+    doc: str
+    unit: str = ""
+    per_instance: bool = False
+    check: Callable[[Any], bool] | None = None
+    rule: str = ""  # what is allowed, in words
+    choices: tuple = ()
+    max_len: int = 0
+
+
+def _pos(x):
+    return x > 0
+
+
+def _nonneg(x):
+    return x >= 0
+
+
+def _any(_x):
+    return True
+
+
+def _fraction(x):
+    return 0.0 <= x <= 1.0
+
+
+def _angle180(x):
+    return abs(x) <= 180.0
+
+
+def _F(default, doc, unit="", check=_any, rule="any finite number", per_instance=True):
+    return Spec("float", default, doc, unit, per_instance, check, rule)
+
+
+def _V3(default, doc, unit="", check=_any, rule="3 finite numbers", per_instance=True):
+    return Spec("vec3", default, doc, unit, per_instance, check, rule)
+
+
+def _L(doc, unit="", rule=f"a list of at most {MAX_HARMONICS - 1} finite numbers"):
+    return Spec("list", [], doc, unit, True, _any, rule, max_len=MAX_HARMONICS - 1)
+
+
+def _C(default, choices, doc):
+    return Spec("choice", default, doc, "", False, None, "one of " + ", ".join(map(repr, choices)), tuple(choices))
+
+
+def _law(prefix: str, what: str, amp_default: float, unit: str, amp_key="amplitude_deg"):
+    """Keys of a time law  offset + sum_n A_n sin(n w t - phi_n)  (first harmonic + higher ones)."""
+    d = {}
+    if amp_key == "amplitude_deg":
+        d[f"{prefix}.offset_deg"] = _F(0.0, f"{what}: constant offset", "deg", _angle180, "a number in [-180, 180]")
+        d[f"{prefix}.amplitude_deg"] = _F(amp_default, f"{what}: first-harmonic amplitude", "deg", _angle180, "a number in [-180, 180]")
+    d[f"{prefix}.phase_deg"] = _F(0.0, f"{what}: phase lag of the first harmonic, sin(w t - phase)", "deg")
+    d[f"{prefix}.higher_amplitude" + ("_deg" if amp_key == "amplitude_deg" else "")] = _L(
+        f"{what}: amplitudes of harmonics 2..{MAX_HARMONICS}", unit)
+    d[f"{prefix}.higher_phase_deg"] = _L(f"{what}: phases of harmonics 2..{MAX_HARMONICS}", "deg")
+    return d
+
+
+def _strain(prefix: str, what: str, profile: str, alpha1: float, alpha2: float, phase: float):
+    d = {
+        f"{prefix}.profile": _C(profile, ("none", "exp_saturating", "uniform"),
+                                f"{what}: spatial profile alpha(X); exp_saturating = alpha1 (1 - exp(-alpha2 X)) (paper sec. VII), uniform = alpha1"),
+        f"{prefix}.alpha1": _F(alpha1, f"{what}: profile magnitude alpha1", "rad/m"),
+        f"{prefix}.alpha2": _F(alpha2, f"{what}: profile rate alpha2", "1/m", _pos, "a number > 0"),
+    }
+    d.update(_law(prefix, f"{what} time law h(t)", 1.0, "", amp_key="none"))
+    d[f"{prefix}.phase_deg"] = _F(phase, f"{what}: phase lag phi of h(t) = sin(w t - phi)", "deg")
+    return d
+
+
+SCHEMA: dict[str, Spec] = {
+    "environment.gravity": _V3([0.0, 0.0, -9.81], "gravity vector in the world frame (z up)", "m/s^2"),
+    "environment.air_density": _F(1.2, "air density (0 switches aerodynamics off)", "kg/m^3", _nonneg, "a number >= 0"),
+    "thorax.mass": _F(1.62e-3, "thorax mass", "kg", _pos, "a number > 0"),
+    "thorax.semi_axes": _V3([0.020, 0.005, 0.005], "ellipsoid semi-axes along thorax x (forward), y (left), z (up)", "m",
+                            lambda v: all(x > 0 for x in v), "3 numbers > 0"),
+    "thorax.mode": _C("free", ("free", "tethered"), "free flight, or thorax held fixed (reports the holding wrench)"),
+    "wing.span": _F(0.055, "leading-edge length l", "m", _pos, "a number > 0"),
+    "wing.chord.shape": _C("elliptic", ("elliptic", "uniform"),
+                           "chord distribution c(X): elliptic = c_max sqrt(1-(2X/l-1)^2), uniform = c_max"),
+    "wing.chord.max": _F(0.030, "maximum chord c_max", "m", _pos, "a number > 0"),
+    "wing.mass": _F(0.09e-3, "mass of one wing (leading edge + membrane)", "kg", _pos, "a number > 0"),
+    "wing.leading_edge.mass_fraction": _F(0.3, "share of the wing mass in the leading edge (rest: membrane, uniform areal density)",
+                                          "", _fraction, "a number in [0, 1]"),
+    "wing.leading_edge.radius": _F(0.5e-3, "leading-edge radius (section rotational inertia of the rod)", "m", _nonneg, "a number >= 0"),
+    "wing.root_position": _V3([0.0, -0.005, 0.0], "right-wing root in the thorax frame (left wing mirrored, y -> -y)", "m"),
+    "wing.stroke_plane_deg": _F(0.0, "tilt of the flapping axis about thorax y (0: flapping axis = thorax z)", "deg", _angle180,
+                                "a number in [-180, 180]"),
+    "kinematics.flap.frequency": _F(25.0, "flapping frequency f (w = 2 pi f)", "Hz", _pos, "a number > 0"),
+    **_law("kinematics.flap", "flapping angle r(t) (eq 1-4)", 60.0, "deg"),
+    **_law("kinematics.pitch", "root pitch (feathering) angle about the span axis, before the leading edge", 0.0, "deg"),
+    **_strain("kinematics.torsion", "torsion strain K_X (eq 16)", "exp_saturating", 15.5, 100.0, 90.0),
+    **_strain("kinematics.bending_y", "bending strain K_Y (eq 16)", "none", 0.0, 100.0, 0.0),
+    **_strain("kinematics.bending_z", "bending strain K_Z, flexion in the stroke plane (eq 16)", "none", 0.0, 100.0, 0.0),
+    "numerics.nodes": Spec("int", 32, "cross-sections N per wing (nodes of the spatial grid, root and tip included)", "",
+                           False, lambda n: 2 <= n <= 4096, "an integer in [2, 4096]"),
+    "numerics.steps_per_period": Spec("int", 200, "time steps per flapping period (RK4)", "", False,
+                                      lambda n: 4 <= n <= 10_000_000, "an integer >= 4"),
+    "numerics.precision": _C("float64", ("float64", "float32"), "floating-point precision of the kernels"),
+    "initial.position": _V3([0.0, 0.0, 0.0], "initial thorax position", "m"),
+    "initial.euler_deg": _V3([0.0, 0.0, 0.0], "initial thorax attitude: roll, pitch, yaw (ZYX order)", "deg"),
+    "initial.zero_momentum": Spec("bool", True, "start with the thorax twist that makes the total momentum zero "
+                                  "(else the thorax starts at rest)", "", False, None, "true or false"),
+}
+
+
+def _flatten(d: dict, prefix: str = "") -> dict[str, Any]:
+    out = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            if not v:
+                raise SceneError(f"scene table '{key}' is empty: remove it or give keys from {sorted(_children(key))}")
+            out.update(_flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def _children(prefix: str):
+    return {k for k in SCHEMA if k.startswith(prefix + ".")}
+
+
+def _unflatten(flat: dict[str, Any]) -> dict:
+    out: dict = {}
+    for k, v in flat.items():
+        parts = k.split(".")
+        d = out
+        for p in parts[:-1]:
+            d = d.setdefault(p, {})
+        d[parts[-1]] = v
+    return out
+
+
+def _is_num(x) -> bool:
+    return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, (bool, np.bool_))
+
+
+def coerce_value(key: str, value: Any) -> Any:
+    """Validate one scene value against :data:`SCHEMA`; returns the normalised value or raises SceneError."""
+    if key not in SCHEMA:
+        near = difflib.get_close_matches(key, SCHEMA.keys(), n=3)
+        hint = f" (did you mean {', '.join(near)}?)" if near else f"; allowed keys: {', '.join(sorted(SCHEMA))}"
+        raise SceneError(f"unknown scene key '{key}' = {value!r}{hint}")
+    s = SCHEMA[key]
+    bad = f"scene key '{key}' = {value!r}: must be {s.rule}" + (f" ({s.unit})" if s.unit else "")
+    if s.kind == "float":
+        if not _is_num(value) or not math.isfinite(float(value)) or not s.check(float(value)):
+            raise SceneError(bad)
+        return float(value)
+    if s.kind == "int":
+        if isinstance(value, float) and value.is_integer():
+            value = int(value)
+        if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or not s.check(int(value)):
+            raise SceneError(bad)
+        return int(value)
+    if s.kind == "bool":
+        if not isinstance(value, (bool, np.bool_)):
+            raise SceneError(bad)
+        return bool(value)
+    if s.kind == "choice":
+        if value not in s.choices:
+            raise SceneError(bad)
+        return value
+    if s.kind == "vec3":
+        if (not isinstance(value, (list, tuple, np.ndarray)) or len(value) != 3 or not all(_is_num(x) for x in value)
+                or not all(math.isfinite(float(x)) for x in value) or not s.check([float(x) for x in value])):
+            raise SceneError(bad)
+        return [float(x) for x in value]
+    if s.kind == "list":
+        if (not isinstance(value, (list, tuple, np.ndarray)) or len(value) > s.max_len
+                or not all(_is_num(x) and math.isfinite(float(x)) for x in value)):
+            raise SceneError(bad)
+        return [float(x) for x in value]
+    raise AssertionError(s.kind)  # pragma: no cover
+
+
+@dataclass
+class Scene:
+    """A validated scene: flat dotted keys -> values (defaults filled in)."""
+
+    values: dict[str, Any]
+    name: str = "scene"
+    source: str | None = None
+    notes: dict[str, str] = field(default_factory=dict)
+
+    def __getitem__(self, key: str):
+        if key not in self.values:
+            coerce_value(key, None)  # raises the unknown-key message
+        return self.values[key]
+
+    def with_overrides(self, overrides: dict[str, Any] | None) -> "Scene":
+        vals = copy.deepcopy(self.values)
+        for k, v in (overrides or {}).items():
+            vals[k] = v
+        return Scene(_validate(vals), self.name, self.source)
+
+    def as_dict(self) -> dict:
+        return _unflatten(self.values)
+
+    def to_toml(self) -> str:
+        """The resolved scene as TOML text (every key, defaults included)."""
+        lines = [f"# resolved scene '{self.name}'" + (f" from {self.source}" if self.source else "")]
+        groups: dict[str, list[str]] = {}
+        for k in SCHEMA:
+            table, leaf = k.rsplit(".", 1)
+            groups.setdefault(table, []).append(f"{leaf} = {_toml_value(self.values[k])}"
+                                                + (f"  # {SCHEMA[k].unit}" if SCHEMA[k].unit else ""))
+        for table, entries in groups.items():
+            lines.append(f"\n[{table}]")
+            lines.extend(entries)
+        return "\n".join(lines) + "\n"
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return f'"{v}"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    return repr(v)
+
+
+def _validate(flat: dict[str, Any]) -> dict[str, Any]:
+    out = {}
+    for k, v in flat.items():
+        out[k] = coerce_value(k, v)
+    for k, s in SCHEMA.items():
+        if k not in out:
+            out[k] = copy.deepcopy(s.default)
+    for base in ("kinematics.flap", "kinematics.pitch", "kinematics.torsion", "kinematics.bending_y", "kinematics.bending_z"):
+        ak = f"{base}.higher_amplitude_deg" if f"{base}.higher_amplitude_deg" in SCHEMA else f"{base}.higher_amplitude"
+        pk = f"{base}.higher_phase_deg"
+        if len(out[ak]) != len(out[pk]):
+            raise SceneError(f"scene keys '{ak}' = {out[ak]} and '{pk}' = {out[pk]}: must have the same length")
+    return out
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """Parse a command-line ``dotted.key=value`` (value in TOML syntax; bare words are strings)."""
+    if "=" not in text:
+        raise SceneError(f"override {text!r}: must be written dotted.key=value")
+    key, raw = text.split("=", 1)
+    key, raw = key.strip(), raw.strip()
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw
+    coerce_value(key, value)
+    return key, value
+
+
+def builtin_scenes() -> list[str]:
+    return sorted(p.name[:-5] for p in resources.files("warpmoth.scenes").iterdir() if p.name.endswith(".toml"))
+
+
+def load_scene(name_or_path: str | Path = "hawkmoth", overrides: dict[str, Any] | None = None) -> Scene:
+    """Load a built-in scene by name (e.g. ``"hawkmoth"``) or a TOML file by path, validate, apply overrides."""
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        if not p.exists():
+            raise SceneError(f"scene file '{p}' does not exist")
+        text, source, name = p.read_text(), str(p), p.stem
+    else:
+        names = builtin_scenes()
+        if str(name_or_path) not in names:
+            raise SceneError(f"scene '{name_or_path}': not a file and not a built-in scene (built-in: {', '.join(names)})")
+        text = resources.files("warpmoth.scenes").joinpath(f"{name_or_path}.toml").read_text()
+        source, name = f"built-in:{name_or_path}", str(name_or_path)
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise SceneError(f"scene '{source}': not valid TOML: {e}") from None
+    flat = _flatten(raw)
+    flat.update(overrides or {})
+    return Scene(_validate(flat), name, source)

@@ -1,0 +1,397 @@
+"""Orchestration: State, the mixed continuous-discrete step of sec. VI, recording, Result.
+
+Per time step (RK4, four stages) the device does, with no host round trip:
+  for each stage: wing_forward_sweep over (instance, wing)  -> M_j, F_j-terms in the thorax frame
+                  rk4_stage / rk4_finish over instances      -> M0+ (11), F0+ (12), solve (10), stage update
+Observation (on recorded steps only) re-runs the sweep at the current state with node storage, then
+``observe`` (eta_dot_o, F_j, joint torques, momentum) and, when asked, the backward sweep (Lambda field).
+"""
+
+from __future__ import annotations
+
+import math
+import time as _time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+import warp as wp
+
+from .kernels import backward_sweep, forward_sweep, scalar_types, thorax_dynamics
+from .kernels import layout as L
+from .model import Model
+from .scene import Scene, SceneError, load_scene
+
+_initialised = False
+
+
+def _init_warp():
+    global _initialised
+    if not _initialised:
+        wp.config.quiet = True
+        wp.init()
+        _initialised = True
+
+
+def _check_device(device: str) -> str:
+    _init_warp()
+    names = [d.alias for d in wp.get_devices()]
+    if device == "cuda" and not any(n.startswith("cuda") for n in names):
+        raise SceneError(f"device = 'cuda': no CUDA device available here (devices: {', '.join(names)})")
+    if device != "cuda" and device not in names:
+        raise SceneError(f"device = {device!r}: must be one of {', '.join(names + ['cuda'])}")
+    return device
+
+
+def euler_zyx_to_quat(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """(w, x, y, z) of R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return np.array([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+                     cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy])
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices [..., 3, 3] of unit quaternions (w, x, y, z) [..., 4]."""
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], -2)
+
+
+class State:
+    """Thorax state of every instance: position, unit quaternion (w, x, y, z), body twist (V, Omega), time,
+    step counter and status (0 = ok, k > 0 = diverged at step k)."""
+
+    def __init__(self, batch: int, device, S):
+        vec3, vec4, vec6, _, _ = scalar_types(S)
+        self.p = wp.zeros(batch, dtype=vec3, device=device)
+        self.q = wp.zeros(batch, dtype=vec4, device=device)
+        self.eta = wp.zeros(batch, dtype=vec6, device=device)
+        self.t = wp.zeros(batch, dtype=S, device=device)
+        self.step = wp.zeros(batch, dtype=int, device=device)
+        self.status = wp.zeros(batch, dtype=int, device=device)
+
+    def assign(self, other: "State"):
+        for k in ("p", "q", "eta", "t", "step", "status"):
+            wp.copy(getattr(self, k), getattr(other, k))
+
+    def numpy(self) -> dict[str, np.ndarray]:
+        return {k: getattr(self, k).numpy().copy() for k in ("p", "q", "eta", "t", "step", "status")}
+
+
+class _Sweep:
+    """Output buffers of one forward sweep."""
+
+    def __init__(self, B, N, device, S, store):
+        vec3, vec4, vec6, mat33, mat66 = scalar_types(S)
+        n = N if store else 1
+        self.M_plus = wp.zeros((B, 2), dtype=mat66, device=device)
+        self.F_plus = wp.zeros((B, 2), dtype=vec6, device=device)
+        self.M_root = wp.zeros((B, 2), dtype=mat66, device=device)
+        self.B_root = wp.zeros((B, 2), dtype=vec6, device=device)
+        self.zeta_root = wp.zeros((B, 2), dtype=vec6, device=device)
+        self.H_thorax = wp.zeros((B, 2), dtype=vec6, device=device)
+        self.C_thorax = wp.zeros((B, 2), dtype=vec4, device=device)
+        self.aero_root = wp.zeros((B, 2, 3), dtype=vec6, device=device)
+        self.node_R = wp.zeros((B, 2, n), dtype=mat33, device=device)
+        self.node_p = wp.zeros((B, 2, n), dtype=vec3, device=device)
+        self.node_eta = wp.zeros((B, 2, n), dtype=vec6, device=device)
+        self.node_zeta = wp.zeros((B, 2, n), dtype=vec6, device=device)
+        self.node_F = wp.zeros((B, 2, n), dtype=vec6, device=device)
+        self.node_M = wp.zeros((B, 2, n), dtype=mat66, device=device)
+        self.store = 1 if store else 0
+
+    def outputs(self):
+        return [self.M_plus, self.F_plus, self.M_root, self.B_root, self.zeta_root, self.H_thorax, self.C_thorax,
+                self.aero_root, self.node_R, self.node_p, self.node_eta, self.node_zeta, self.node_F, self.node_M]
+
+
+@dataclass
+class Result:
+    """Recorded trajectories, numpy arrays with leading dims [T (records), B (instances)].
+
+    Twists are (V, Omega) in the thorax frame; wrenches (f, m).  ``reaction_wrench`` is F_j, the wrench of the
+    thorax on wing j in the joint frame j (eq 6/7/22); ``momentum`` is (linear, angular about the world origin)."""
+
+    time: np.ndarray
+    position: np.ndarray
+    quaternion: np.ndarray
+    twist: np.ndarray
+    acceleration: np.ndarray
+    joint_angle: np.ndarray
+    joint_rate: np.ndarray
+    joint_torque: np.ndarray
+    reaction_wrench: np.ndarray
+    tether_wrench: np.ndarray
+    momentum: np.ndarray
+    com: np.ndarray
+    total_mass: np.ndarray
+    status: np.ndarray
+    scene: Scene
+    params: dict[str, np.ndarray] = field(default_factory=dict)
+    snapshot_time: np.ndarray | None = None
+    internal_wrench: np.ndarray | None = None  # [S, B, 2, N, 6] Lambda at the nodes (node frames)
+    node_x: np.ndarray | None = None  # [B, N]
+    wall_time: float = 0.0
+
+    @property
+    def diverged(self) -> np.ndarray:
+        return self.status > 0
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        out = {k: getattr(self, k) for k in ("time", "position", "quaternion", "twist", "acceleration", "joint_angle",
+                                             "joint_rate", "joint_torque", "reaction_wrench", "tether_wrench",
+                                             "momentum", "com", "total_mass", "status")}
+        if self.internal_wrench is not None:
+            out.update(snapshot_time=self.snapshot_time, internal_wrench=self.internal_wrench, node_x=self.node_x)
+        for k, v in self.params.items():
+            out[f"param:{k}"] = v
+        return out
+
+    def save_npz(self, path):
+        np.savez_compressed(path, **self.arrays())
+
+    def summary(self) -> dict[str, Any]:
+        """Key scalar results per instance (lists over the batch), with units."""
+        T = self.time.shape[0]
+        disp = self.position[-1] - self.position[0]
+        return {
+            "instances": int(self.status.shape[0]),
+            "records": int(T),
+            "final_time_s": self.time[-1].tolist(),
+            "thorax_displacement_m": disp.tolist(),
+            "thorax_displacement_norm_m": np.linalg.norm(disp, axis=-1).tolist(),
+            "peak_flapping_torque_Nm": np.abs(self.joint_torque).max(axis=(0, 2)).tolist(),
+            "momentum_drift_linear_kg_m_s": np.abs(self.momentum[:, :, :3] - self.momentum[:1, :, :3]).max(axis=(0, 2)).tolist(),
+            "momentum_drift_angular_kg_m2_s": np.abs(self.momentum[:, :, 3:] - self.momentum[:1, :, 3:]).max(axis=(0, 2)).tolist(),
+            "status": ["ok" if s == 0 else f"diverged at step {int(s)}" for s in self.status],
+            "total_mass_kg": self.total_mass.tolist(),
+            "wall_time_s": self.wall_time,
+        }
+
+
+class Simulator:
+    """Batched simulator of B moth instances (Newton-style: a static Model, ping-pong States, ``step``).
+
+    >>> sim = Simulator(load_scene("hawkmoth"), batch=4, params={"kinematics.flap.amplitude_deg": [50, 55, 60, 65]})
+    >>> res = sim.run(periods=2)
+    """
+
+    def __init__(self, scene: Scene | str = "hawkmoth", batch: int = 1, device: str = "cpu",
+                 params: dict[str, Any] | None = None):
+        if isinstance(scene, str):
+            scene = load_scene(scene)
+        if not isinstance(scene, Scene):
+            raise SceneError(f"scene = {scene!r}: must be a Scene (warpmoth.load_scene) or a scene name/path")
+        self.device = _check_device(device)
+        self.model = Model(scene, batch, params)
+        self.scene = scene
+        if np.any(self.model.params[L.AIR_DENSITY] > 0):
+            raise SceneError("environment.air_density > 0: the aerodynamic model is not implemented in this version; "
+                             "set environment.air_density = 0 (vacuum)")
+        self.S = wp.float64 if self.model.precision == "float64" else wp.float32
+        self.np_dtype = np.float64 if self.S == wp.float64 else np.float32
+        S, B, N = self.S, self.model.batch, self.model.nodes
+        self.vec3, self.vec4, self.vec6, self.mat33, self.mat66 = scalar_types(S)
+        self.k_fwd = forward_sweep(S)
+        self.k_thx = thorax_dynamics(S)
+        self.k_bwd = backward_sweep(S)
+        dev = self.device
+        self.params = wp.array(self.model.params.astype(self.np_dtype), dtype=S, device=dev)
+        self.span = wp.array(self.model.params[L.SPAN].astype(self.np_dtype), dtype=S, device=dev)
+        self._sweeps = [_Sweep(B, N, dev, S, False) for _ in range(4)]
+        self._obs_sweep = _Sweep(B, N, dev, S, True)
+        self._stage = [State(B, dev, S) for _ in range(3)]  # y2, y3, y4
+        self._k = [(wp.zeros(B, dtype=self.vec3, device=dev), wp.zeros(B, dtype=self.vec4, device=dev),
+                    wp.zeros(B, dtype=self.vec6, device=dev)) for _ in range(3)]
+        v6, v4, v3, m33 = self.vec6, self.vec4, self.vec3, self.mat33
+        self._obs = {
+            "prescribed": wp.zeros(B, dtype=v6, device=dev), "etadot_o": wp.zeros(B, dtype=v6, device=dev),
+            "tether": wp.zeros(B, dtype=v6, device=dev), "F_joint": wp.zeros((B, 2), dtype=v6, device=dev),
+            "etadot_joint": wp.zeros((B, 2), dtype=v6, device=dev), "joint": wp.zeros((B, 2), dtype=v4, device=dev),
+            "momentum": wp.zeros(B, dtype=v6, device=dev), "com": wp.zeros(B, dtype=v4, device=dev),
+            "joint_R": wp.zeros((B, 2), dtype=m33, device=dev), "joint_P": wp.zeros((B, 2), dtype=v3, device=dev),
+        }
+        self._lam = wp.zeros((B, 2, N), dtype=v6, device=dev)
+        self._lam_root = wp.zeros((B, 2), dtype=v6, device=dev)
+
+    # ------------------------------------------------------------------ state
+    def initial_state(self) -> State:
+        """Thorax at initial.position / initial.euler_deg; twist zero, or the zero-total-momentum twist."""
+        sc, B = self.scene, self.model.batch
+        st = State(B, self.device, self.S)
+        pos = self.model.value("initial.position")
+        eul = np.deg2rad(self.model.value("initial.euler_deg"))
+        q = np.stack([euler_zyx_to_quat(*e) for e in eul])
+        st.p.assign(pos.astype(self.np_dtype))
+        st.q.assign(q.astype(self.np_dtype))
+        if self.model.zero_momentum:
+            self._launch_sweep(st, self._obs_sweep)
+            wp.launch(self.k_thx.zero_momentum_twist, dim=B, device=self.device,
+                      inputs=[self.params, st.p, st.q, self._obs_sweep.M_plus, self._obs_sweep.H_thorax, st.eta])
+        return st
+
+    # ------------------------------------------------------------------ step
+    def _launch_sweep(self, st: State, sw: _Sweep, p=None, q=None, eta=None, t=None):
+        m = self.model
+        wp.launch(self.k_fwd.wing_forward_sweep, dim=(m.batch, 2), device=self.device,
+                  inputs=[self.params, m.nodes, m.chord_shape, *m.profile_kinds, sw.store,
+                          p if p is not None else st.p, q if q is not None else st.q,
+                          eta if eta is not None else st.eta, t if t is not None else st.t],
+                  outputs=sw.outputs())
+
+    def step(self, state_in: State, state_out: State):
+        """One RK4 step of every instance: state_in -> state_out (state_in is not modified)."""
+        m, B, dev, S = self.model, self.model.batch, self.device, self.S
+        y = state_in
+        cs = (0.5, 0.5, 1.0)
+        q_s, eta_s = y.q, y.eta
+        for k in range(3):
+            sw = self._sweeps[k]
+            nxt = self._stage[k]
+            self._launch_sweep(y, sw, q=q_s, eta=eta_s, p=(y.p if k == 0 else self._stage[k - 1].p),
+                               t=(y.t if k == 0 else self._stage[k - 1].t))
+            kp, kq, ke = self._k[k]
+            wp.launch(self.k_thx.rk4_stage, dim=B, device=dev,
+                      inputs=[self.params, m.mode, y.p, y.q, y.eta, y.t, q_s, eta_s, sw.M_plus, sw.F_plus, S(cs[k])],
+                      outputs=[kp, kq, ke, nxt.p, nxt.q, nxt.eta, nxt.t])
+            q_s, eta_s = nxt.q, nxt.eta
+        sw = self._sweeps[3]
+        last = self._stage[2]
+        self._launch_sweep(last, sw)
+        (k1p, k1q, k1e), (k2p, k2q, k2e), (k3p, k3q, k3e) = self._k
+        wp.launch(self.k_thx.rk4_finish, dim=B, device=dev,
+                  inputs=[self.params, m.mode, y.p, y.q, y.eta, y.t, y.step, y.status, last.q, last.eta,
+                          sw.M_plus, sw.F_plus, k1p, k1q, k1e, k2p, k2q, k2e, k3p, k3q, k3e],
+                  outputs=[state_out.p, state_out.q, state_out.eta, state_out.t, state_out.step, state_out.status])
+
+    # ------------------------------------------------------------------ observation
+    def observe(self, state: State, internal_wrench: bool = False, prescribed_acceleration=None) -> dict[str, np.ndarray]:
+        """Forward sweep with node storage + eq (10), F_j, torques, momentum; optionally the Lambda field (20)."""
+        m, B, dev = self.model, self.model.batch, self.device
+        sw = self._obs_sweep
+        self._launch_sweep(state, sw)
+        o = self._obs
+        mode = m.mode
+        if prescribed_acceleration is not None:
+            o["prescribed"].assign(np.broadcast_to(np.asarray(prescribed_acceleration, dtype=self.np_dtype), (B, 6)).copy())
+            mode = L.MODE_PRESCRIBED
+        wp.launch(self.k_thx.observe, dim=B, device=dev,
+                  inputs=[self.params, mode, state.p, state.q, state.eta, sw.M_plus, sw.F_plus, sw.M_root, sw.B_root,
+                          sw.zeta_root, sw.H_thorax, sw.C_thorax, state.t, o["prescribed"]],
+                  outputs=[o["etadot_o"], o["tether"], o["F_joint"], o["etadot_joint"], o["joint"], o["momentum"],
+                           o["com"], o["joint_R"], o["joint_P"]])
+        out = {k: v.numpy().copy() for k, v in o.items() if k != "prescribed"}
+        if internal_wrench:
+            wp.launch(self.k_bwd.wing_internal_wrench, dim=(B, 2), device=dev,
+                      inputs=[m.nodes, self.span, o["etadot_joint"], sw.node_R, sw.node_p, sw.node_eta, sw.node_zeta,
+                              sw.node_F, sw.node_M], outputs=[self._lam, self._lam_root])
+            out["internal_wrench"] = self._lam.numpy().copy()
+            out["internal_wrench_root"] = self._lam_root.numpy().copy()
+        return out
+
+    def node_kinematics(self, state: State, prescribed_acceleration=None) -> dict[str, np.ndarray]:
+        """World poses, body twists and accelerations of every node [B, 2, N] (eqs 17-19) at the state's time."""
+        obs = self.observe(state, prescribed_acceleration=prescribed_acceleration)
+        sw = self._obs_sweep
+        st = state.numpy()
+        R_o = quat_to_matrix(st["q"].astype(np.float64))  # [B,3,3]
+        Rj, Pj = obs["joint_R"].astype(np.float64), obs["joint_P"].astype(np.float64)  # [B,2,3,3], [B,2,3]
+        Rn, pn = sw.node_R.numpy().astype(np.float64), sw.node_p.numpy().astype(np.float64)
+        R_w = np.einsum("bij,bwjk,bwnkl->bwnil", R_o, Rj, Rn)
+        p_w = (st["p"][:, None, None, :] + np.einsum("bij,bwj->bwi", R_o, Pj)[:, :, None, :]
+               + np.einsum("bij,bwjk,bwnk->bwni", R_o, Rj, pn))
+        edj = obs["etadot_joint"].astype(np.float64)
+        # eta_dot_i = Ad_{G_i^-1} eta_dot_j + zeta_i
+        V, W = edj[..., :3], edj[..., 3:]
+        Vn = np.einsum("bwnji,bwnj->bwni", Rn, V[:, :, None, :] - np.cross(pn, W[:, :, None, :]))
+        Wn = np.einsum("bwnji,bwj->bwni", Rn, W)
+        acc = np.concatenate([Vn, Wn], axis=-1) + sw.node_zeta.numpy()
+        return {"R": R_w, "p": p_w, "eta": sw.node_eta.numpy().copy(), "etadot": acc, "x": self.model.node_positions()}
+
+    # ------------------------------------------------------------------ run
+    def run(self, periods: float = 5, record_every: int = 1, snapshots: int | list[int] | None = None,
+            progress: bool | Callable[[int, int], None] = False, initial: State | None = None) -> Result:
+        """Integrate ``periods`` flapping periods (periods * steps_per_period steps) and record every ``record_every``
+        steps.  ``snapshots``: record indices (or a count, spread evenly) at which the Lambda field is stored."""
+        if not (isinstance(periods, (int, float)) and math.isfinite(periods) and periods > 0):
+            raise SceneError(f"periods = {periods!r}: must be a number > 0")
+        if not isinstance(record_every, int) or record_every < 1:
+            raise SceneError(f"record_every = {record_every!r}: must be an integer >= 1")
+        nsteps = int(round(periods * self.model.steps_per_period))
+        if nsteps < 1:
+            raise SceneError(f"periods = {periods}: fewer than one time step")
+        rec_steps = list(range(0, nsteps + 1, record_every))
+        if rec_steps[-1] != nsteps:
+            rec_steps.append(nsteps)
+        T = len(rec_steps)
+        if snapshots is None:
+            snap = set()
+        elif isinstance(snapshots, int):
+            snap = set(np.linspace(0, T - 1, max(1, snapshots)).round().astype(int).tolist()) if snapshots > 0 else set()
+        else:
+            snap = set(int(s) for s in snapshots)
+            if any(s < 0 or s >= T for s in snap):
+                raise SceneError(f"snapshots = {sorted(snap)}: record indices must be in [0, {T - 1}]")
+        B = self.model.batch
+        a = ping = initial if initial is not None else self.initial_state()
+        pong = State(B, self.device, self.S)
+        recs: dict[str, list] = {k: [] for k in ("time", "position", "quaternion", "twist", "acceleration", "joint",
+                                                "F_joint", "tether", "momentum", "com")}
+        snaps, snap_t = [], []
+        bar = _progress(progress, nsteps)
+        t0 = _time.perf_counter()
+        step = 0
+        for ri, target in enumerate(rec_steps):
+            while step < target:
+                self.step(a, pong if a is ping else ping)
+                a = pong if a is ping else ping
+                step += 1
+                if bar is not None and (step % 50 == 0 or step == nsteps):
+                    bar(step, nsteps)
+            o = self.observe(a, internal_wrench=ri in snap)
+            st = a.numpy()
+            recs["time"].append(st["t"]), recs["position"].append(st["p"]), recs["quaternion"].append(st["q"])
+            recs["twist"].append(st["eta"]), recs["acceleration"].append(o["etadot_o"]), recs["joint"].append(o["joint"])
+            recs["F_joint"].append(o["F_joint"]), recs["tether"].append(o["tether"])
+            recs["momentum"].append(o["momentum"]), recs["com"].append(o["com"])
+            if ri in snap:
+                snaps.append(o["internal_wrench"])
+                snap_t.append(st["t"])
+        wall = _time.perf_counter() - t0
+        status = a.status.numpy()
+        J = np.stack(recs["joint"])
+        com = np.stack(recs["com"])
+        res = Result(
+            time=np.stack(recs["time"]), position=np.stack(recs["position"]), quaternion=np.stack(recs["quaternion"]),
+            twist=np.stack(recs["twist"]), acceleration=np.stack(recs["acceleration"]), joint_angle=J[..., 0],
+            joint_rate=J[..., 1], joint_torque=J[..., 3], reaction_wrench=np.stack(recs["F_joint"]),
+            tether_wrench=np.stack(recs["tether"]), momentum=np.stack(recs["momentum"]), com=com[..., 1:],
+            total_mass=com[0, :, 0], status=status, scene=self.scene,
+            params={k: np.asarray(v) for k, v in self.model.overrides.items()},
+            snapshot_time=np.stack(snap_t) if snaps else None,
+            internal_wrench=np.stack(snaps) if snaps else None,
+            node_x=self.model.node_positions() if snaps else None, wall_time=wall)
+        return res
+
+
+def _progress(progress, total):
+    if progress is False or progress is None:
+        return None
+    if callable(progress):
+        return progress
+    try:
+        from tqdm import tqdm
+    except ImportError:  # pragma: no cover
+        return None
+    bar = tqdm(total=total, unit="step", desc="warpmoth")
+
+    def update(done, tot):
+        bar.update(done - bar.n)
+        if done >= tot:
+            bar.close()
+
+    return update
