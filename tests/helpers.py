@@ -1,0 +1,32 @@
+import numpy as np
+
+import warpmoth
+from warpmoth.simulator import euler_zyx_to_quat
+
+
+def set_state(sim, p, q, eta, t):
+    """Overwrite a fresh State with given thorax pose/twist/time (broadcast over the batch)."""
+    B = sim.model.batch
+    st = warpmoth.State(B, sim.device, sim.S)
+    dt = sim.np_dtype
+    st.p.assign(np.broadcast_to(np.asarray(p, dtype=dt), (B, 3)).copy())
+    st.q.assign(np.broadcast_to(np.asarray(q, dtype=dt), (B, 4)).copy())
+    st.eta.assign(np.broadcast_to(np.asarray(eta, dtype=dt), (B, 6)).copy())
+    st.t.assign(np.broadcast_to(np.asarray(t, dtype=dt), (B,)).copy())
+    return st
+
+
+def rot_to_quat(R):
+    from scipy.spatial.transform import Rotation
+
+    x, y, z, w = Rotation.from_matrix(R).as_quat()
+    return np.array([w, x, y, z])
+
+
+def vacuum(scene, **over):
+    o = {"environment.air_density": 0.0}
+    o.update(over)
+    return scene.with_overrides(o)
+
+
+__all__ = ["set_state", "rot_to_quat", "vacuum", "euler_zyx_to_quat"]
