@@ -1,0 +1,50 @@
+"""Batch independence and divergence flagging."""
+
+import numpy as np
+from helpers import set_state
+
+import warpmoth
+
+
+def test_instance_in_mixed_batch_equals_solo_run(hawkmoth):
+    params = {"kinematics.flap.amplitude_deg": np.array([60.0, 45.0, 70.0]),
+              "kinematics.torsion.alpha1": np.array([15.5, 0.0, 25.0]),
+              "thorax.mass": np.array([1.62e-3, 2.0e-3, 1.2e-3]),
+              "wing.span": np.array([0.055, 0.045, 0.06]),
+              "kinematics.flap.frequency": np.array([25.0, 30.0, 20.0]),
+              "wing.root_position": np.array([[0, -0.005, 0], [0.002, -0.004, 0.001], [0, -0.006, 0]])}
+    batch = warpmoth.Simulator(hawkmoth, batch=3, params=params).run(periods=2, record_every=25)
+    assert len({tuple(x) for x in batch.position[-1]}) == 3  # designs differ
+    for i in range(3):
+        solo_sc = hawkmoth.with_overrides({k: (v[i].tolist() if v.ndim > 1 else float(v[i])) for k, v in params.items()})
+        solo = warpmoth.Simulator(solo_sc).run(periods=2, record_every=25)
+        for name in ("time", "position", "quaternion", "twist", "joint_torque", "reaction_wrench", "momentum"):
+            np.testing.assert_allclose(getattr(batch, name)[:, i], getattr(solo, name)[:, 0], rtol=1e-13, atol=1e-18,
+                                       err_msg=name)
+
+
+def test_diverging_instance_is_flagged_and_spoils_nothing(hawkmoth):
+    sim = warpmoth.Simulator(hawkmoth, batch=3)
+    st = sim.initial_state()
+    eta = st.eta.numpy().copy()
+    eta[1, 4] = np.nan  # instance 1 blows up at its first step
+    st.eta.assign(eta)
+    res = sim.run(periods=1, record_every=20, initial=st)
+    ref = warpmoth.Simulator(hawkmoth).run(periods=1, record_every=20)
+    assert res.status.tolist() == [0, 1, 0]
+    assert res.summary()["status"] == ["ok", "diverged at step 1", "ok"]
+    for i in (0, 2):
+        np.testing.assert_allclose(res.position[:, i], ref.position[:, 0], rtol=1e-13, atol=1e-18)
+    assert np.all(res.time[:, 1] == 0.0)  # frozen at its last good state
+
+
+def test_blow_up_detected_mid_run(hawkmoth):
+    """A thorax twist beyond the divergence bound (1e6) is flagged at the step where it is reached."""
+    sim = warpmoth.Simulator(hawkmoth, batch=2)
+    st = sim.initial_state()
+    eta = st.eta.numpy().copy()
+    eta[0, 0] = 0.9999999e6  # crosses 1e6 within a few steps under gravity
+    eta[0, 1:] = 0.0
+    st.eta.assign(eta)
+    res = sim.run(periods=0.5, record_every=10, initial=st)
+    assert res.status[0] > 0 and res.status[1] == 0
