@@ -10,6 +10,7 @@ Observation (on recorded steps only) re-runs the sweep at the current state with
 from __future__ import annotations
 
 import math
+import os
 import time as _time
 from dataclasses import dataclass, field
 from typing import Any, Callable
@@ -23,12 +24,13 @@ from .model import Model
 from .scene import Scene, SceneError, load_scene
 
 _initialised = False
+if not os.environ.get("WARPMOTH_VERBOSE"):
+    wp.config.log_level = wp.LOG_WARNING  # no per-module load lines; WARPMOTH_VERBOSE=1 shows them
 
 
 def _init_warp():
     global _initialised
     if not _initialised:
-        wp.config.quiet = True
         wp.init()
         _initialised = True
 
