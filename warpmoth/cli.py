@@ -45,14 +45,31 @@ if click is not None:
     @click.option("--record-every", default=1, show_default=True, help="record every k-th step")
     @click.option("--snapshots", default=0, show_default=True, help="number of internal-wrench (Lambda) snapshots")
     @click.option("--set", "sets", multiple=True, metavar="KEY=VALUE", help="override a scene value (repeatable)")
+    @click.option("--usd", "usd", default=None, type=click.Path(dir_okay=False), help="also write a USD stage (.usd/.usda/.usdc)")
+    @click.option("--usd-instances", default="4", show_default=True,
+                  help="instances in the stage: a count K (the first K) or a comma list of indices")
+    @click.option("--fps", default=0.0, show_default=True, help="USD frame rate (0: one frame per recorded step)")
     @click.option("--quiet", is_flag=True, help="no progress bar")
-    def run(scene_name, periods, batch, device, out, record_every, snapshots, sets, quiet):
-        """Simulate SCENE and write OUT/summary.json and OUT/trajectory.npz."""
+    def run(scene_name, periods, batch, device, out, record_every, snapshots, sets, usd, usd_instances, fps, quiet):
+        """Simulate SCENE and write OUT/summary.json and OUT/trajectory.npz (and a USD stage with --usd)."""
         from .simulator import Simulator
 
         sc = _scene(scene_name, sets)
         sim = Simulator(sc, batch=batch, device=device)
-        res = sim.run(periods=periods, record_every=record_every, snapshots=snapshots or None, progress=not quiet)
+        nodes = None
+        if usd:
+            nodes = _instances(usd_instances, batch)
+            if fps < 0 or fps != fps:
+                raise SceneError(f"--fps = {fps}: must be >= 0")
+            if fps > 0:
+                record_every = max(1, int(round(1.0 / (fps * float(sim.model.dt[nodes[0]])))))
+        res = sim.run(periods=periods, record_every=record_every, snapshots=snapshots or None, progress=not quiet,
+                      record_nodes=nodes)
+        if usd:
+            from .usd import export_usd
+
+            export_usd(res, usd, fps=fps or None)
+            click.echo(f"wrote {usd} ({len(nodes)} instances, {res.time.shape[0]} frames)")
         outdir = Path(out)
         outdir.mkdir(parents=True, exist_ok=True)
         res.save_npz(outdir / "trajectory.npz")
@@ -63,6 +80,32 @@ if click is not None:
         (outdir / "summary.json").write_text(json.dumps(summary, indent=2))
         click.echo(f"wrote {outdir / 'summary.json'} and {outdir / 'trajectory.npz'} "
                    f"({res.time.shape[0]} records x {batch} instances, {res.wall_time:.2f} s)")
+
+
+def _instances(text: str, batch: int) -> list[int]:
+    try:
+        if "," in text:
+            idx = [int(x) for x in text.split(",") if x.strip()]
+        else:
+            idx = list(range(min(int(text), batch)))
+    except ValueError:
+        raise SceneError(f"--usd-instances = {text!r}: must be a count or a comma list of instance indices") from None
+    if not idx or any(i < 0 or i >= batch for i in idx):
+        raise SceneError(f"--usd-instances = {text!r}: indices must be in [0, {batch - 1}] (batch {batch})")
+    return idx
+
+
+if click is not None:
+
+    @cli.command()
+    @click.argument("usd_file", type=click.Path(exists=True, dir_okay=False))
+    @click.option("--frame", default=0.0, show_default=True, help="time code to draw")
+    @click.option("--out", "out", default="preview.png", show_default=True, help="PNG to write")
+    def preview(usd_file, frame, out):
+        """Draw the meshes of a USD stage at one time code (matplotlib, from the stage)."""
+        from .usd import preview as _preview
+
+        click.echo(f"wrote {_preview(usd_file, frame, out)}")
 
 
 def main(argv=None):

@@ -138,6 +138,13 @@ class Result:
     internal_wrench: np.ndarray | None = None  # [S, B, 2, N, 6] Lambda at the nodes (node frames)
     node_x: np.ndarray | None = None  # [B, N]
     wall_time: float = 0.0
+    # per-record node data of selected instances (record_nodes): world poses, chord, Lambda
+    node_instances: np.ndarray | None = None  # [K] instance indices
+    node_R: np.ndarray | None = None  # [T, K, 2, N, 3, 3] section frames (s, n, a) in the world
+    node_p: np.ndarray | None = None  # [T, K, 2, N, 3] leading-edge points in the world
+    node_lambda: np.ndarray | None = None  # [T, K, 2, N, 6] internal wrench Lambda (section frames)
+    node_chord: np.ndarray | None = None  # [K, N] chord at the nodes
+    leading_edge_radius: np.ndarray | None = None  # [K]
 
     @property
     def diverged(self) -> np.ndarray:
@@ -299,13 +306,8 @@ class Simulator:
         """World poses, body twists and accelerations of every node [B, 2, N] (eqs 17-19) at the state's time."""
         obs = self.observe(state, prescribed_acceleration=prescribed_acceleration)
         sw = self._obs_sweep
-        st = state.numpy()
-        R_o = quat_to_matrix(st["q"].astype(np.float64))  # [B,3,3]
-        Rj, Pj = obs["joint_R"].astype(np.float64), obs["joint_P"].astype(np.float64)  # [B,2,3,3], [B,2,3]
+        R_w, p_w = self._node_world(state, obs)
         Rn, pn = sw.node_R.numpy().astype(np.float64), sw.node_p.numpy().astype(np.float64)
-        R_w = np.einsum("bij,bwjk,bwnkl->bwnil", R_o, Rj, Rn)
-        p_w = (st["p"][:, None, None, :] + np.einsum("bij,bwj->bwi", R_o, Pj)[:, :, None, :]
-               + np.einsum("bij,bwjk,bwnk->bwni", R_o, Rj, pn))
         edj = obs["etadot_joint"].astype(np.float64)
         # eta_dot_i = Ad_{G_i^-1} eta_dot_j + zeta_i
         V, W = edj[..., :3], edj[..., 3:]
@@ -314,11 +316,25 @@ class Simulator:
         acc = np.concatenate([Vn, Wn], axis=-1) + sw.node_zeta.numpy()
         return {"R": R_w, "p": p_w, "eta": sw.node_eta.numpy().copy(), "etadot": acc, "x": self.model.node_positions()}
 
+    def _node_world(self, state: State, obs: dict):
+        """World frames [B,2,N,3,3] and points [B,2,N,3] of the nodes from the last observation's sweep (eq 1, 17)."""
+        sw = self._obs_sweep
+        st = state.numpy()
+        R_o = quat_to_matrix(st["q"].astype(np.float64))  # [B,3,3]
+        Rj, Pj = obs["joint_R"].astype(np.float64), obs["joint_P"].astype(np.float64)  # [B,2,3,3], [B,2,3]
+        Rn, pn = sw.node_R.numpy().astype(np.float64), sw.node_p.numpy().astype(np.float64)
+        R_w = np.einsum("bij,bwjk,bwnkl->bwnil", R_o, Rj, Rn)
+        p_w = (st["p"][:, None, None, :] + np.einsum("bij,bwj->bwi", R_o, Pj)[:, :, None, :]
+               + np.einsum("bij,bwjk,bwnk->bwni", R_o, Rj, pn))
+        return R_w, p_w
+
     # ------------------------------------------------------------------ run
     def run(self, periods: float = 5, record_every: int = 1, snapshots: int | list[int] | None = None,
-            progress: bool | Callable[[int, int], None] = False, initial: State | None = None) -> Result:
+            progress: bool | Callable[[int, int], None] = False, initial: State | None = None,
+            record_nodes: list[int] | None = None) -> Result:
         """Integrate ``periods`` flapping periods (periods * steps_per_period steps) and record every ``record_every``
-        steps.  ``snapshots``: record indices (or a count, spread evenly) at which the Lambda field is stored."""
+        steps.  ``snapshots``: record indices (or a count, spread evenly) at which the Lambda field is stored.
+        ``record_nodes``: instance indices whose node poses and Lambda are kept at every record (USD export)."""
         if not (isinstance(periods, (int, float)) and math.isfinite(periods) and periods > 0):
             raise SceneError(f"periods = {periods!r}: must be a number > 0")
         if not isinstance(record_every, int) or record_every < 1:
@@ -339,6 +355,11 @@ class Simulator:
             if any(s < 0 or s >= T for s in snap):
                 raise SceneError(f"snapshots = {sorted(snap)}: record indices must be in [0, {T - 1}]")
         B = self.model.batch
+        if record_nodes is not None:
+            record_nodes = [int(i) for i in record_nodes]
+            if not record_nodes or any(i < 0 or i >= B for i in record_nodes):
+                raise SceneError(f"record_nodes = {record_nodes}: instance indices must be in [0, {B - 1}]")
+        node_R, node_p, node_lam = [], [], []
         a = ping = initial if initial is not None else self.initial_state()
         pong = State(B, self.device, self.S)
         recs: dict[str, list] = {k: [] for k in ("time", "position", "quaternion", "twist", "acceleration", "joint",
@@ -354,7 +375,11 @@ class Simulator:
                 step += 1
                 if bar is not None and (step % 50 == 0 or step == nsteps):
                     bar(step, nsteps)
-            o = self.observe(a, internal_wrench=ri in snap)
+            o = self.observe(a, internal_wrench=(ri in snap) or record_nodes is not None)
+            if record_nodes is not None:
+                nk = self._node_world(a, o)
+                node_R.append(nk[0][record_nodes]), node_p.append(nk[1][record_nodes])
+                node_lam.append(o["internal_wrench"][record_nodes])
             st = a.numpy()
             recs["time"].append(st["t"]), recs["position"].append(st["p"]), recs["quaternion"].append(st["q"])
             recs["twist"].append(st["eta"]), recs["acceleration"].append(o["etadot_o"]), recs["joint"].append(o["joint"])
@@ -377,6 +402,15 @@ class Simulator:
             snapshot_time=np.stack(snap_t) if snaps else None,
             internal_wrench=np.stack(snaps) if snaps else None,
             node_x=self.model.node_positions() if snaps else None, wall_time=wall)
+        if record_nodes is not None:
+            from .model import chord_at
+
+            P = self.model.params
+            res.node_instances = np.array(record_nodes)
+            res.node_R, res.node_p, res.node_lambda = np.stack(node_R), np.stack(node_p), np.stack(node_lam)
+            res.node_chord = chord_at(self.scene["wing.chord.shape"], P[L.CHORD_MAX], P[L.SPAN],
+                                      self.model.node_positions())[record_nodes]
+            res.leading_edge_radius = P[L.LE_RADIUS][record_nodes]
         return res
 
 

@@ -1,0 +1,239 @@
+"""OpenUSD export of simulated moths (usd-core / pxr, imported lazily) and a matplotlib preview of a stage.
+
+Stage layout: upAxis Z, metersPerUnit 1, time codes = seconds * fps.  Per exported instance i:
+  /World/Moth_i              Xform, static translate = grid offset of the instance
+    Thorax                   Xform, time-sampled xformOp:translate + xformOp:orient (quatd)
+      Body                   Mesh, ellipsoid (static)
+    RightWing, LeftWing      Mesh, time-sampled points (leading edge -> trailing edge at every node), static topology,
+                             optional per-vertex displayColor by the internal torsion torque Lambda_s
+    RightLeadingEdge, ...    BasisCurves (linear), time-sampled points, widths = 2 x leading-edge radius
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .scene import SceneError
+
+SIDES = (-1.0, 1.0)  # membrane along -a (right wing) / +a (left wing), as in the kernels
+WING_NAMES = ("RightWing", "LeftWing")
+EDGE_NAMES = ("RightLeadingEdge", "LeftLeadingEdge")
+
+
+def _pxr():
+    try:
+        from pxr import Gf, Sdf, Usd, UsdGeom, Vt
+    except ImportError as e:  # pragma: no cover
+        raise SceneError("USD export needs usd-core: pip install 'warpmoth[usd]'") from e
+    return Gf, Sdf, Usd, UsdGeom, Vt
+
+
+def wing_surface_points(R: np.ndarray, p: np.ndarray, chord: np.ndarray, side: float, chord_points: int) -> np.ndarray:
+    """[..., N, M, 3] membrane points: leading-edge point P + side * u * c * a, u in [0, 1] (a = 3rd column of R)."""
+    u = np.linspace(0.0, 1.0, chord_points)
+    a = R[..., :, 2]  # [..., N, 3]
+    return p[..., :, None, :] + side * (chord[:, None, None] * u[None, :, None]) * a[..., :, None, :]
+
+
+def _grid_topology(n: int, m: int):
+    idx = np.arange(n * m).reshape(n, m)
+    quads = np.stack([idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]], axis=-1).reshape(-1, 4)
+    return np.full(len(quads), 4), quads.reshape(-1)
+
+
+def _ellipsoid(semi, nu=16, nv=10):
+    th = np.linspace(0, np.pi, nv + 1)[1:-1]
+    ph = np.linspace(0, 2 * np.pi, nu, endpoint=False)
+    pts = [[0, 0, -semi[2]]]
+    for t in th[::-1]:
+        for f in ph:
+            pts.append([semi[0] * np.sin(t) * np.cos(f), semi[1] * np.sin(t) * np.sin(f), -semi[2] * np.cos(t)])
+    pts.append([0, 0, semi[2]])
+    pts = np.array(pts)
+    counts, idx = [], []
+    for j in range(nu):  # bottom cap
+        counts.append(3)
+        idx += [0, 1 + (j + 1) % nu, 1 + j]
+    for r in range(nv - 2):
+        for j in range(nu):
+            a, b = 1 + r * nu + j, 1 + r * nu + (j + 1) % nu
+            counts.append(4)
+            idx += [a, b, b + nu, a + nu]
+    top = len(pts) - 1
+    base = 1 + (nv - 2) * nu
+    for j in range(nu):
+        counts.append(3)
+        idx += [base + j, base + (j + 1) % nu, top]
+    return pts, np.array(counts), np.array(idx)
+
+
+def _colormap(v, lo, hi):
+    """Blue (lo) - white (0) - red (hi) diverging map, [..., 3]."""
+    s = max(abs(lo), abs(hi), 1e-30)
+    x = np.clip(v / s, -1.0, 1.0)[..., None]
+    blue, white, red = np.array([0.23, 0.30, 0.75]), np.array([0.97, 0.97, 0.97]), np.array([0.71, 0.02, 0.15])
+    return np.where(x < 0, white + (blue - white) * (-x), white + (red - white) * x)
+
+
+def export_usd(result, path, fps: float | None = None, chord_points: int = 5, spacing: float | None = None,
+               color_by: str | None = "torsion_torque") -> Path:
+    """Write ``result`` (a Result recorded with ``record_nodes``) as a USD stage (.usd, .usda or .usdc)."""
+    Gf, Sdf, Usd, UsdGeom, Vt = _pxr()
+    if result.node_R is None:
+        raise SceneError("export_usd: the result has no node data: run with record_nodes=[...] (CLI: --usd)")
+    path = Path(path)
+    if path.suffix not in (".usd", ".usda", ".usdc"):
+        raise SceneError(f"USD path '{path}': the extension must be .usd, .usda or .usdc")
+    if not isinstance(chord_points, int) or chord_points < 2:
+        raise SceneError(f"chord_points = {chord_points!r}: must be an integer >= 2")
+    if color_by not in (None, "torsion_torque"):
+        raise SceneError(f"color_by = {color_by!r}: must be None or 'torsion_torque'")
+    inst = result.node_instances
+    T, K, _, N = result.node_p.shape[:4]
+    times = result.time[:, inst]  # [T, K]
+    if fps is None:
+        fps = 1.0 / float(np.median(np.diff(times[:, 0]))) if T > 1 else 24.0
+    if not (np.isfinite(fps) and fps > 0):
+        raise SceneError(f"fps = {fps!r}: must be a number > 0")
+    sc = result.scene
+    span = float(sc["wing.span"])
+    spacing = 3.0 * span if spacing is None else float(spacing)
+    cols = int(np.ceil(np.sqrt(K)))
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    stage.SetTimeCodesPerSecond(fps)
+    stage.SetFramesPerSecond(fps)
+    codes = times * fps
+    stage.SetStartTimeCode(float(codes.min()))
+    stage.SetEndTimeCode(float(codes.max()))
+    world = UsdGeom.Xform.Define(stage, "/World")
+    stage.SetDefaultPrim(world.GetPrim())
+    lam_s = result.node_lambda[..., 3]  # torsion torque [T, K, 2, N]
+    lo, hi = float(lam_s.min()), float(lam_s.max())
+    layer_data = {"warpmoth:scene": sc.name, "warpmoth:instances": Vt.IntArray([int(i) for i in inst]),
+                  "warpmoth:fps": float(fps)}
+    if color_by:
+        layer_data.update({"warpmoth:colorQuantity": "internal torsion torque Lambda_s (N m), blue-white-red",
+                           "warpmoth:colorRange": Vt.DoubleArray([lo, hi])})
+    stage.GetRootLayer().customLayerData = layer_data
+    counts, indices = _grid_topology(N, chord_points)
+    semi = np.array(sc["thorax.semi_axes"], dtype=float)
+    bpts, bcounts, bidx = _ellipsoid(semi)
+    for k, b in enumerate(inst):
+        root = f"/World/Moth_{int(b)}"
+        mx = UsdGeom.Xform.Define(stage, root)
+        mx.AddTranslateOp().Set(Gf.Vec3d(spacing * (k % cols), spacing * (k // cols), 0.0))
+        th = UsdGeom.Xform.Define(stage, root + "/Thorax")
+        top = th.AddTranslateOp(precision=UsdGeom.XformOp.PrecisionDouble)
+        oop = th.AddOrientOp(precision=UsdGeom.XformOp.PrecisionDouble)
+        for t in range(T):
+            c = Usd.TimeCode(float(codes[t, k]))
+            top.Set(Gf.Vec3d(*map(float, result.position[t, b])), c)
+            q = result.quaternion[t, b]
+            oop.Set(Gf.Quatd(float(q[0]), Gf.Vec3d(float(q[1]), float(q[2]), float(q[3]))), c)
+        body = UsdGeom.Mesh.Define(stage, root + "/Thorax/Body")
+        body.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(bpts.astype(np.float32)))
+        body.CreateFaceVertexCountsAttr(Vt.IntArray(bcounts.tolist()))
+        body.CreateFaceVertexIndicesAttr(Vt.IntArray(bidx.tolist()))
+        body.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*(-semi)), Gf.Vec3f(*semi)]))
+        body.CreateDisplayColorPrimvar(UsdGeom.Tokens.constant).Set(Vt.Vec3fArray([Gf.Vec3f(0.45, 0.33, 0.2)]))
+        for w in (0, 1):
+            mesh = UsdGeom.Mesh.Define(stage, f"{root}/{WING_NAMES[w]}")
+            mesh.CreateFaceVertexCountsAttr(Vt.IntArray(counts.tolist()))
+            mesh.CreateFaceVertexIndicesAttr(Vt.IntArray(indices.tolist()))
+            mesh.CreateDoubleSidedAttr(True)
+            pts_attr, ext_attr = mesh.CreatePointsAttr(), mesh.CreateExtentAttr()
+            col = mesh.CreateDisplayColorPrimvar(UsdGeom.Tokens.vertex) if color_by else None
+            curve = UsdGeom.BasisCurves.Define(stage, f"{root}/{EDGE_NAMES[w]}")
+            curve.CreateTypeAttr(UsdGeom.Tokens.linear)
+            curve.CreateCurveVertexCountsAttr(Vt.IntArray([N]))
+            curve.CreateWidthsAttr(Vt.FloatArray([float(2 * max(result.leading_edge_radius[k], 1e-4))]))
+            curve.SetWidthsInterpolation(UsdGeom.Tokens.constant)
+            cpts_attr, cext_attr = curve.CreatePointsAttr(), curve.CreateExtentAttr()
+            surf = wing_surface_points(result.node_R[:, k, w], result.node_p[:, k, w], result.node_chord[k], SIDES[w],
+                                       chord_points)  # [T, N, M, 3]
+            for t in range(T):
+                c = Usd.TimeCode(float(codes[t, k]))
+                P = surf[t].reshape(-1, 3).astype(np.float32)
+                pts_attr.Set(Vt.Vec3fArray.FromNumpy(P), c)
+                ext_attr.Set(Vt.Vec3fArray([Gf.Vec3f(*map(float, P.min(0))), Gf.Vec3f(*map(float, P.max(0)))]), c)
+                le = result.node_p[t, k, w].astype(np.float32)
+                cpts_attr.Set(Vt.Vec3fArray.FromNumpy(le), c)
+                r = float(max(result.leading_edge_radius[k], 1e-4))
+                cext_attr.Set(Vt.Vec3fArray([Gf.Vec3f(*map(float, le.min(0) - r)), Gf.Vec3f(*map(float, le.max(0) + r))]), c)
+                if col is not None:
+                    rgb = np.repeat(_colormap(lam_s[t, k, w], lo, hi), chord_points, axis=0).astype(np.float32)
+                    col.Set(Vt.Vec3fArray.FromNumpy(rgb), c)
+    stage.GetRootLayer().Save()
+    return path
+
+
+def validate_stage(path) -> list[str]:
+    """Errors reported by every validator of usd-core's UsdValidation registry (the framework behind usdchecker)."""
+    from pxr import Usd, UsdValidation
+
+    stage = Usd.Stage.Open(str(path))
+    reg = UsdValidation.ValidationRegistry()
+    ctx = UsdValidation.ValidationContext(reg.GetOrLoadAllValidators())
+    errors = ctx.Validate(stage)
+    return [f"{e.GetName()}: {e.GetMessage()}" for e in errors
+            if e.GetType() in (UsdValidation.ValidationErrorType.Error,)]
+
+
+def preview(path, frame: float, out, elev: float = 25.0, azim: float = -60.0) -> Path:
+    """Render the stage's meshes at time code ``frame`` with matplotlib (read from the stage, not the simulation)."""
+    from pxr import Usd, UsdGeom
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    stage = Usd.Stage.Open(str(path))
+    if stage is None:
+        raise SceneError(f"preview: cannot open USD stage '{path}'")
+    tc = Usd.TimeCode(float(frame))
+    if not (stage.GetStartTimeCode() <= frame <= stage.GetEndTimeCode()):
+        raise SceneError(f"frame = {frame}: must be within the stage's time codes "
+                         f"[{stage.GetStartTimeCode()}, {stage.GetEndTimeCode()}]")
+    cache = UsdGeom.XformCache(tc)
+    fig = plt.figure(figsize=(7, 6), dpi=120)
+    ax = fig.add_subplot(projection="3d")
+    allp = []
+    for prim in stage.Traverse():
+        if not prim.IsA(UsdGeom.Mesh):
+            continue
+        mesh = UsdGeom.Mesh(prim)
+        pts = np.array(mesh.GetPointsAttr().Get(tc), dtype=float)
+        M = np.array(cache.GetLocalToWorldTransform(prim), dtype=float)  # row-vector convention
+        pts = pts @ M[:3, :3] + M[3, :3]
+        counts = np.array(mesh.GetFaceVertexCountsAttr().Get())
+        idx = np.array(mesh.GetFaceVertexIndicesAttr().Get())
+        cols = mesh.GetDisplayColorPrimvar().Get(tc) if mesh.GetDisplayColorPrimvar().HasValue() else None
+        cols = None if cols is None else np.array(cols)
+        faces, fc, o = [], [], 0
+        for n in counts:
+            f = idx[o:o + n]
+            faces.append(pts[f])
+            if cols is not None:
+                fc.append(cols[f].mean(0) if len(cols) == len(pts) else cols[0])
+            o += n
+        pc = Poly3DCollection(faces, facecolors=fc if fc else (0.6, 0.6, 0.8), edgecolors=(0, 0, 0, 0.25),
+                              linewidths=0.3)
+        ax.add_collection3d(pc)
+        allp.append(pts)
+    allp = np.concatenate(allp)
+    c, r = allp.mean(0), (allp.max(0) - allp.min(0)).max() / 2
+    ax.set_xlim(c[0] - r, c[0] + r), ax.set_ylim(c[1] - r, c[1] + r), ax.set_zlim(c[2] - r, c[2] + r)
+    ax.set_xlabel("x (m)"), ax.set_ylabel("y (m)"), ax.set_zlabel("z (m)")
+    ax.view_init(elev=elev, azim=azim)
+    t = frame / stage.GetTimeCodesPerSecond()
+    ax.set_title(f"{Path(path).name}  frame {frame:g}  (t = {t * 1e3:.2f} ms)")
+    out = Path(out)
+    fig.savefig(out, bbox_inches="tight")
+    plt.close(fig)
+    return out
