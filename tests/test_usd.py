@@ -60,6 +60,13 @@ def test_geometry_equals_simulation(stage_and_result):
                 chord = pts[-1, -1] - pts[-1, 0]
                 side = -1.0 if w == 0 else 1.0
                 np.testing.assert_allclose(chord / np.linalg.norm(chord), side * res.node_R[t, k, w, -1][:, 2], atol=1e-5)
+        # reaction arrow starts at the wing root and points along the simulated F_j force
+        for w, name in enumerate(("RightReaction", "LeftReaction")):
+            ar = np.array(UsdGeom.BasisCurves(stage.GetPrimAtPath(f"/World/Moth_{b}/{name}")).GetPointsAttr().Get(code))
+            np.testing.assert_allclose(ar[0], res.node_p[t, k, w, 0], atol=1e-7)
+            f = res.node_R[t, k, w, 0] @ res.node_lambda[t, k, w, 0, :3]
+            d = ar[1] - ar[0]
+            np.testing.assert_allclose(d / np.linalg.norm(d), f / np.linalg.norm(f), atol=1e-4)
     # the tip really is twisted relative to the root at mid-stroke
     k, t = 0, 3
     tilt = np.degrees(np.arccos(np.clip(res.node_R[t, k, 0, -1][:, 2] @ res.node_R[t, k, 0, 0][:, 2], -1, 1)))

@@ -12,7 +12,8 @@ Library API::
 from .model import Model, per_instance_keys
 from .scene import SCHEMA, Scene, SceneError, builtin_scenes, load_scene, parse_override
 from .simulator import Result, Simulator, State
+from .usd import export_usd  # pxr is imported only when called
 
 __version__ = "0.1.0"
 __all__ = ["Model", "Result", "SCHEMA", "Scene", "SceneError", "Simulator", "State", "builtin_scenes",
-           "load_scene", "parse_override", "per_instance_keys"]
+           "export_usd", "load_scene", "parse_override", "per_instance_keys"]

@@ -7,6 +7,8 @@ Stage layout: upAxis Z, metersPerUnit 1, time codes = seconds * fps.  Per export
     RightWing, LeftWing      Mesh, time-sampled points (leading edge -> trailing edge at every node), static topology,
                              optional per-vertex displayColor by the internal torsion torque Lambda_s
     RightLeadingEdge, ...    BasisCurves (linear), time-sampled points, widths = 2 x leading-edge radius
+    RightReaction, ...       BasisCurves arrow from the wing root along the force part of F_j (thorax -> wing),
+                             length = force x reactionScale (m/N, in customLayerData)
 """
 
 from __future__ import annotations
@@ -119,6 +121,11 @@ def export_usd(result, path, fps: float | None = None, chord_points: int = 5, sp
         layer_data.update({"warpmoth:colorQuantity": "internal torsion torque Lambda_s (N m), blue-white-red",
                            "warpmoth:colorRange": Vt.DoubleArray([lo, hi])})
     stage.GetRootLayer().customLayerData = layer_data
+    f_world = np.einsum("tkwij,tkwj->tkwi", result.node_R[:, :, :, 0], result.node_lambda[:, :, :, 0, :3])  # F_j force
+    fmax = float(np.linalg.norm(f_world, axis=-1).max())
+    rscale = span / fmax if fmax > 0 else 0.0
+    layer_data["warpmoth:reactionScale_m_per_N"] = rscale
+    stage.GetRootLayer().customLayerData = layer_data
     counts, indices = _grid_topology(N, chord_points)
     semi = np.array(sc["thorax.semi_axes"], dtype=float)
     bpts, bcounts, bidx = _ellipsoid(semi)
@@ -153,6 +160,13 @@ def export_usd(result, path, fps: float | None = None, chord_points: int = 5, sp
             curve.CreateWidthsAttr(Vt.FloatArray([float(2 * max(result.leading_edge_radius[k], 1e-4))]))
             curve.SetWidthsInterpolation(UsdGeom.Tokens.constant)
             cpts_attr, cext_attr = curve.CreatePointsAttr(), curve.CreateExtentAttr()
+            arrow = UsdGeom.BasisCurves.Define(stage, f"{root}/{('RightReaction', 'LeftReaction')[w]}")
+            arrow.CreateTypeAttr(UsdGeom.Tokens.linear)
+            arrow.CreateCurveVertexCountsAttr(Vt.IntArray([2]))
+            arrow.CreateWidthsAttr(Vt.FloatArray([float(span / 100)]))
+            arrow.SetWidthsInterpolation(UsdGeom.Tokens.constant)
+            arrow.CreateDisplayColorPrimvar(UsdGeom.Tokens.constant).Set(Vt.Vec3fArray([Gf.Vec3f(0.1, 0.6, 0.1)]))
+            apts_attr, aext_attr = arrow.CreatePointsAttr(), arrow.CreateExtentAttr()
             surf = wing_surface_points(result.node_R[:, k, w], result.node_p[:, k, w], result.node_chord[k], SIDES[w],
                                        chord_points)  # [T, N, M, 3]
             for t in range(T):
@@ -164,6 +178,10 @@ def export_usd(result, path, fps: float | None = None, chord_points: int = 5, sp
                 cpts_attr.Set(Vt.Vec3fArray.FromNumpy(le), c)
                 r = float(max(result.leading_edge_radius[k], 1e-4))
                 cext_attr.Set(Vt.Vec3fArray([Gf.Vec3f(*map(float, le.min(0) - r)), Gf.Vec3f(*map(float, le.max(0) + r))]), c)
+                ap = np.stack([le[0], le[0] + rscale * f_world[t, k, w]]).astype(np.float32)
+                apts_attr.Set(Vt.Vec3fArray.FromNumpy(ap), c)
+                aext_attr.Set(Vt.Vec3fArray([Gf.Vec3f(*map(float, ap.min(0) - span / 200)),
+                                             Gf.Vec3f(*map(float, ap.max(0) + span / 200))]), c)
                 if col is not None:
                     rgb = np.repeat(_colormap(lam_s[t, k, w], lo, hi), chord_points, axis=0).astype(np.float32)
                     col.Set(Vt.Vec3fArray.FromNumpy(rgb), c)
