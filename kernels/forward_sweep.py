@@ -47,10 +47,10 @@ def forward_sweep(S):
 
     @wp.func
     def elementary_translation(GR: mat33, Gp: vec3, eta: vec6, zeta: vec6, d: S):
-        """Compose with a translation d along the local s axis (Gamma = (1, 0, 0), inextensible)."""
+        """Compose with a translation d along the local s axis (Gamma = (1, 0, 0), inextensible): Ad_{T^-1} with R = 1."""
         off = vec3(d, zero, zero)
-        return Gp + GR * off, sp.twist_to_child(sp.mat33(one, zero, zero, zero, one, zero, zero, zero, one), off, eta), \
-            sp.twist_to_child(sp.mat33(one, zero, zero, zero, one, zero, zero, zero, one), off, zeta)
+        return Gp + GR * off, sp.join(sp.lin(eta) - wp.cross(off, sp.ang(eta)), sp.ang(eta)), \
+            sp.join(sp.lin(zeta) - wp.cross(off, sp.ang(zeta)), sp.ang(zeta))
 
     @wp.func
     def profile_integral(kind: int, a1: S, a2: S, xa: S, xb: S) -> S:
