@@ -1,28 +1,105 @@
-"""Aerodynamic wrench density per unit span (paper sec. V, eq 27).
+"""Quasi-steady blade-element aerodynamics per unit span (paper sec. V, eq 27).
 
-Slot of the forward sweep for the external wrench density F-bar of each cross-section: returns the
-stationary, rotational and added-mass parts separately.  The quasi-steady model itself is the subject
-of the aerodynamics work item; until it lands this returns zero wrenches (vacuum), and the simulator
-refuses scenes with air_density > 0 so that nothing silently runs without the aerodynamics it asks for.
+Section frame (s, n, a) at the leading-edge point P: s spanwise, n normal to the membrane, a in the membrane;
+the chord runs from P along e_c = side * a (side = -1 right wing, +1 left wing) for a length c.
+
+- Relative velocity of the aerodynamic centre r_ac = x_ac c e_c:  U = V + Omega x r_ac - R^T wind;  the spanwise
+  component is dropped: U_p = (0, U_n, U_a), q = |U_p|; angle of attack alpha = atan2(|U_n|, |U_a|) in [0, 90 deg]
+  between the (unsigned) chord line and the flow, valid over the whole stroke including reversal and trailing-edge-first
+  motion.
+- Stationary term  F_stat = 1/2 rho c q^2 (C_L e_L - C_D u), u = U_p / q, with e_L the unit vector normal to u in the
+  (n, a) plane on the side of the plate's normal force -sign(U_n) n (so lift and drag flip consistently with the stroke).
+- Rotational circulation  F_rot = rho c^2 q C_rot (side Omega_s) n, C_rot = pi (0.75 - x0): thin-airfoil circulation of
+  the pitch rate Omega_s about the span axis (pitch axis = leading edge, x0 = 0), acting as an extra normal velocity at
+  3/4 chord; zero for zero pitch rate.
+- Both act at the aerodynamic centre and are carried to P with Ad* (eq 27): moment r_ac x f.
+- Added mass  F_add = -(M_add eta_dot - ad*_eta(M_add eta)) (Kirchhoff form of d(M_add eta)/dt in the moving frame) with
+  the 2-D flat-plate M_add = m22 b b^T + m66 e_s e_s^T, m22 = rho pi c^2 / 4 for the normal velocity of the mid-chord
+  b.eta = V_n - side (c/2) Omega_s, m66 = rho pi c^4 / 128 about the mid-chord.  M_add is added to the section inertia
+  (the eta_dot part then sits in M_j of (24) and the solve (10) has no algebraic loop; the velocity part in F_gyr (26)).
 """
 
-
 import functools
+import math
 import types
 
 import warp as wp
 
+from . import layout as L
 from .spatial import spatial
 
 
 @functools.lru_cache(maxsize=None)
 def aerodynamics(S):
     sp = spatial(S)
-    vec6 = sp.vec6
+    vec3, vec6, mat33, mat66 = sp.vec3, sp.vec6, sp.mat33, sp.mat66
+    zero = S(0.0)
+    one = S(1.0)
+    half = S(0.5)
+    vec2 = wp.types.vector(2, S)
+    off_l = 7.20 * math.pi / 180.0
+    off_d = 9.82 * math.pi / 180.0
 
     @wp.func
-    def section_wrench(rho: S, c: S, side: S, eta: vec6):
-        """(F_stat, F_rot, F_add) per unit span in the section frame (eq 27); vacuum placeholder."""
-        return vec6(), vec6(), vec6()
+    def force_coefficients(model: int, alpha: S) -> vec2:
+        """(C_L, C_D) at alpha in [0, pi/2] (Dickinson et al. 1999 fit, or the sinusoidal fits)."""
+        if model == L.COEF_DICKINSON:
+            return vec2(S(0.225) + S(1.58) * wp.sin(S(2.13) * alpha - S(off_l)),
+                        S(1.92) - S(1.55) * wp.cos(S(2.04) * alpha - S(off_d)))
+        if model == L.COEF_SINUSOIDAL:
+            return vec2(S(1.8) * wp.sin(S(2.0) * alpha), S(1.9) - S(1.5) * wp.cos(S(2.0) * alpha))
+        return vec2(S(1.2) * wp.sin(S(2.0) * alpha), S(1.4) - wp.cos(S(2.0) * alpha))
 
-    return types.SimpleNamespace(section_wrench=section_wrench)
+    @wp.func
+    def section_wrench(terms: int, model: int, rho: S, c: S, side: S, x_ac: S, c_rot: S, eta: vec6, wind_local: vec3):
+        """(F_stat, F_rot) per unit span in the section frame at P (eq 27, Ad* from the aerodynamic centre)."""
+        fs = vec6()
+        fr = vec6()
+        if rho == zero or c == zero:
+            return fs, fr
+        r_ac = vec3(zero, zero, side * x_ac * c)
+        U = sp.lin(eta) + wp.cross(sp.ang(eta), r_ac) - wind_local
+        Un = U[1]
+        Ua = U[2]
+        q2 = Un * Un + Ua * Ua
+        if q2 == zero:
+            return fs, fr
+        q = wp.sqrt(q2)
+        un = Un / q
+        ua = Ua / q
+        if (terms & L.AERO_STAT) != 0:
+            alpha = wp.atan2(wp.abs(Un), wp.abs(Ua))
+            cl_cd = force_coefficients(model, alpha)
+            eL = vec3(zero, -wp.sign(Un) * wp.abs(ua), wp.abs(un) * wp.sign(Ua))
+            if Un == zero or Ua == zero:
+                eL = vec3(zero, zero, zero)
+            f = half * rho * c * q2 * (cl_cd[0] * eL - cl_cd[1] * vec3(zero, un, ua))
+            fs = sp.join(f, wp.cross(r_ac, f))
+        if (terms & L.AERO_ROT) != 0:
+            f = vec3(zero, rho * c * c * q * c_rot * side * eta[3], zero)
+            fr = sp.join(f, wp.cross(r_ac, f))
+        return fs, fr
+
+    @wp.func
+    def added_mass(terms: int, rho: S, c: S, side: S) -> mat66:
+        """Flat-plate 2-D added-mass matrix per unit span at P: m22 b b^T + m66 e_s e_s^T."""
+        Ma = mat66()
+        if (terms & L.AERO_ADD) == 0 or rho == zero:
+            return Ma
+        pi = S(math.pi)
+        m22 = rho * pi * c * c * S(0.25)
+        m66 = rho * pi * c * c * c * c / S(128.0)
+        bo = -side * c * half  # b = (0, 1, 0, bo, 0, 0)
+        Ma[1, 1] = m22
+        Ma[1, 3] = m22 * bo
+        Ma[3, 1] = m22 * bo
+        Ma[3, 3] = m22 * bo * bo + m66
+        return Ma
+
+    @wp.func
+    def added_mass_force(Ma: mat66, eta: vec6, etadot: vec6) -> vec6:
+        """F_add = -(M_add eta_dot - ad*_eta(M_add eta)) per unit span at P."""
+        return sp.coad(eta, Ma * eta) - Ma * etadot
+
+    return types.SimpleNamespace(section_wrench=section_wrench, added_mass=added_mass, added_mass_force=added_mass_force,
+                                 force_coefficients=force_coefficients)

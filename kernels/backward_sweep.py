@@ -23,13 +23,16 @@ import types
 
 import warp as wp
 
+from .aerodynamics import aerodynamics
 from .spatial import spatial
 
 
 @functools.lru_cache(maxsize=None)
 def backward_sweep(S):
     sp = spatial(S)
-    vec3, vec6, mat33, mat66 = sp.vec3, sp.vec6, sp.mat33, sp.mat66
+    aero = aerodynamics(S)
+    vec3, vec4, vec6, mat33, mat66 = sp.vec3, sp.vec4, sp.vec6, sp.mat33, sp.mat66
+    zero = S(0.0)
     half = S(0.5)
 
     @wp.func
@@ -43,9 +46,12 @@ def backward_sweep(S):
         etadot_joint: wp.array2d(dtype=vec6),
         node_R: wp.array3d(dtype=mat33), node_p: wp.array3d(dtype=vec3), node_eta: wp.array3d(dtype=vec6),
         node_zeta: wp.array3d(dtype=vec6), node_F: wp.array3d(dtype=vec6), node_M: wp.array3d(dtype=mat66),
-        Lam: wp.array3d(dtype=vec6), Lam_root: wp.array2d(dtype=vec6),
+        node_Ma: wp.array3d(dtype=mat66), node_xidot: wp.array3d(dtype=vec3), wing_energy: wp.array2d(dtype=vec4),
+        Lam: wp.array3d(dtype=vec6), Lam_root: wp.array2d(dtype=vec6), add_root: wp.array2d(dtype=vec6),
+        power_root: wp.array2d(dtype=vec4),
     ):
-        """Lambda at every node (eq 20 with Lambda(l) = 0, eq 23) and Lambda(0) carried to the joint frame j (eq 22)."""
+        """Lambda at every node (eq 20 with Lambda(l) = 0, eq 23) and Lambda(0) carried to the joint frame j (eq 22);
+        added-mass wrench of the wing (frame j), its power, and the actuation power of the strain field and root pitch."""
         b, w = wp.tid()
         dX = params_span[b] / S(n_nodes - 1)
         edj = etadot_joint[b, w]
@@ -56,21 +62,35 @@ def backward_sweep(S):
         f_next = inertial_minus_external(node_M[b, w, last], node_eta[b, w, last], ed, node_F[b, w, last])
         lam = vec6()
         Lam[b, w, last] = lam
+        fa = aero.added_mass_force(node_Ma[b, w, last], node_eta[b, w, last], ed)
+        h = half * dX
+        F_add = h * sp.wrench_to_parent(Rn, pn, fa)
+        p_add = h * wp.dot(fa, node_eta[b, w, last])
+        p_strain = zero  # Lambda(l) = 0
         for k in range(last):
             i = last - 1 - k
             Ri = node_R[b, w, i]
             pi = node_p[b, w, i]
             ed = sp.twist_to_child(Ri, pi, edj) + node_zeta[b, w, i]
             f_i = inertial_minus_external(node_M[b, w, i], node_eta[b, w, i], ed, node_F[b, w, i])
+            fa = aero.added_mass_force(node_Ma[b, w, i], node_eta[b, w, i], ed)
             # pose of node i+1 in node i: T = g_i^-1 g_i+1
             Rt = wp.transpose(Ri)
             RT = Rt * Rn
             pT = Rt * (pn - pi)
             lam = sp.wrench_to_parent(RT, pT, lam + half * dX * f_next) + half * dX * f_i
             Lam[b, w, i] = lam
+            wt = dX
+            if i == 0:
+                wt = half * dX
+            F_add = F_add + wt * sp.wrench_to_parent(Ri, pi, fa)
+            p_add = p_add + wt * wp.dot(fa, node_eta[b, w, i])
+            p_strain = p_strain + wt * wp.dot(sp.ang(lam), node_xidot[b, w, i])
             Rn = Ri
             pn = pi
             f_next = f_i
         Lam_root[b, w] = sp.wrench_to_parent(node_R[b, w, 0], node_p[b, w, 0], lam)
+        add_root[b, w] = F_add
+        power_root[b, w] = vec4(p_add, p_strain, lam[3] * wing_energy[b, w][3], zero)
 
     return types.SimpleNamespace(wing_internal_wrench=wing_internal_wrench)

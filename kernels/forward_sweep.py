@@ -62,6 +62,15 @@ def forward_sweep(S):
         return zero
 
     @wp.func
+    def profile_value(kind: int, a1: S, a2: S, x: S) -> S:
+        """Strain profile alpha(X) itself (for the strain rates of the joint power)."""
+        if kind == L.PROFILE_EXP_SATURATING:
+            return a1 * (one - wp.exp(-a2 * x))
+        if kind == L.PROFILE_UNIFORM:
+            return a1
+        return zero
+
+    @wp.func
     def chord(shape: int, cmax: S, span: S, x: S) -> S:
         """Chord c(X): elliptic c_max sqrt(1 - (2X/l - 1)^2) or uniform c_max."""
         if shape == L.CHORD_ELLIPTIC:
@@ -106,6 +115,8 @@ def forward_sweep(S):
         kind_x: int,
         kind_y: int,
         kind_z: int,
+        coef_model: int,
+        aero_terms: int,
         store: int,
         p_o: wp.array(dtype=vec3),
         q_o: wp.array(dtype=vec4),
@@ -120,6 +131,7 @@ def forward_sweep(S):
         H_thorax: wp.array2d(dtype=vec6),
         C_thorax: wp.array2d(dtype=vec4),
         aero_root: wp.array3d(dtype=vec6),
+        wing_energy: wp.array2d(dtype=vec4),
         # per-node storage (store == 1)
         node_R: wp.array3d(dtype=mat33),
         node_p: wp.array3d(dtype=vec3),
@@ -127,6 +139,8 @@ def forward_sweep(S):
         node_zeta: wp.array3d(dtype=vec6),
         node_F: wp.array3d(dtype=vec6),
         node_M: wp.array3d(dtype=mat66),
+        node_Ma: wp.array3d(dtype=mat66),
+        node_xidot: wp.array3d(dtype=vec3),
     ):
         """Eqs (1)-(4), (17)-(19), (24)-(26) for one wing; transports M_j and F_j-terms to the thorax for (11)-(12)."""
         b, w = wp.tid()
@@ -156,6 +170,10 @@ def forward_sweep(S):
         rle = params[L.LE_RADIUS, b]
         cmax = params[L.CHORD_MAX, b]
         rho = params[L.AIR_DENSITY, b]
+        x_ac = params[L.AC_FRACTION, b]
+        c_rot = params[L.C_ROT, b]
+        wind = vec3(params[L.WIND_X, b], params[L.WIND_X + 1, b], params[L.WIND_X + 2, b])
+        wind_j = wp.transpose(R_wj) * wind  # wind in frame j
         hx = sp.harmonic_law(params, L.LAW_TORSION, b, omega, t) * mirror
         hy = sp.harmonic_law(params, L.LAW_BEND_Y, b, omega, t) * mirror
         hz = sp.harmonic_law(params, L.LAW_BEND_Z, b, omega, t)
@@ -171,8 +189,10 @@ def forward_sweep(S):
         Fext = vec6()
         Faero_stat = vec6()
         Faero_rot = vec6()
-        Faero_add = vec6()
         Hj = vec6()
+        kinetic = zero
+        p_stat = zero
+        p_rot = zero
         mass = zero
         first = vec3(zero, zero, zero)
         for i in range(n_nodes):
@@ -196,22 +216,31 @@ def forward_sweep(S):
             if i == 0 or i == n_nodes - 1:
                 weight = half * dX
             c = chord(chord_shape, cmax, span, x)
-            Mu = section_inertia(mu, rle, sigma, c, side)
-            # external wrench density: gravity (eq 25 integrand) + aerodynamics (eq 27)
-            g_node = wp.transpose(GR) * g_j
-            Fgrav = Mu * sp.join(g_node, vec3(zero, zero, zero))
-            fs, fr, fa = aero.section_wrench(rho, c, side, eta)
-            Fbar = Fgrav + fs + fr + fa
+            Ms = section_inertia(mu, rle, sigma, c, side)
+            Ma = aero.added_mass(aero_terms, rho, c, side)
+            Mu = Ms + Ma  # structural + added mass (its eta_dot part enters M_j, its velocity part F_gyr)
+            # external wrench density: gravity (eq 25 integrand) + stationary and rotational aerodynamics (eq 27)
+            GRt = wp.transpose(GR)
+            Fgrav = Ms * sp.join(GRt * g_j, vec3(zero, zero, zero))
+            fs, fr = aero.section_wrench(aero_terms, coef_model, rho, c, side, x_ac, c_rot, eta, GRt * wind_j)
+            Fbar = Fgrav + fs + fr
             A = sp.twist_to_child_matrix(GR, Gp)
             Mj = Mj + weight * sp.congruence(A, Mu)
-            h = Mu * eta
-            Fgyr = Fgyr + weight * sp.wrench_to_parent(GR, Gp, Mu * zeta - sp.coad(eta, h))
+            Fgyr = Fgyr + weight * sp.wrench_to_parent(GR, Gp, Mu * zeta - sp.coad(eta, Mu * eta))
             Fext = Fext + weight * sp.wrench_to_parent(GR, Gp, Fbar)
+            h = Ms * eta  # structural momentum (the fluid's impulse is not counted)
             Hj = Hj + weight * sp.wrench_to_parent(GR, Gp, h)
             if store == 1:
                 Faero_stat = Faero_stat + weight * sp.wrench_to_parent(GR, Gp, fs)
                 Faero_rot = Faero_rot + weight * sp.wrench_to_parent(GR, Gp, fr)
-                Faero_add = Faero_add + weight * sp.wrench_to_parent(GR, Gp, fa)
+                kinetic = kinetic + weight * half * wp.dot(eta, h)
+                p_stat = p_stat + weight * wp.dot(fs, eta)
+                p_rot = p_rot + weight * wp.dot(fr, eta)
+                node_Ma[b, w, i] = Ma
+                node_xidot[b, w, i] = vec3(
+                    profile_value(kind_x, params[L.PROFILE, b], params[L.PROFILE + 1, b], x) * hx[1],
+                    profile_value(kind_y, params[L.PROFILE + 2, b], params[L.PROFILE + 3, b], x) * hy[1],
+                    profile_value(kind_z, params[L.PROFILE + 4, b], params[L.PROFILE + 5, b], x) * hz[1])
                 m_u = mu + sigma * c
                 mass = mass + weight * m_u
                 first = first + weight * (m_u * Gp + GR * vec3(zero, zero, side * sigma * c * c * half))
@@ -234,7 +263,7 @@ def forward_sweep(S):
             C_thorax[b, w] = vec4(mass, com[0], com[1], com[2])
             aero_root[b, w, 0] = Faero_stat
             aero_root[b, w, 1] = Faero_rot
-            aero_root[b, w, 2] = Faero_add
+            wing_energy[b, w] = vec4(kinetic, p_stat, p_rot, pl[1])
 
     ns = types.SimpleNamespace(wing_forward_sweep=wing_forward_sweep, joint_pose=joint_pose, chord=chord,
                                section_inertia=section_inertia, elementary_rotation=elementary_rotation)

@@ -24,7 +24,10 @@ LAW_BEND_Y = LAW_TORSION + LAW_ROWS
 LAW_BEND_Z = LAW_BEND_Y + LAW_ROWS
 # strain profiles alpha1, alpha2 per strain component (torsion, bending_y, bending_z)
 PROFILE = LAW_BEND_Z + LAW_ROWS  # rows PROFILE + 2*c, PROFILE + 2*c + 1
-NPARAM = PROFILE + 6
+WIND_X = PROFILE + 6  # rows WIND_X..+2
+C_ROT = WIND_X + 3
+AC_FRACTION = C_ROT + 1
+NPARAM = AC_FRACTION + 1
 
 # global (not per-instance) switches
 PROFILE_NONE = 0
@@ -34,4 +37,10 @@ CHORD_UNIFORM = 0
 CHORD_ELLIPTIC = 1
 MODE_FREE = 0
 MODE_TETHERED = 1
-MODE_PRESCRIBED = 2  # thorax acceleration given (kinematic checks, prescribed trajectories)
+MODE_PRESCRIBED = 2
+COEF_DICKINSON = 0
+COEF_SINUSOIDAL = 1
+COEF_WANG = 2
+AERO_STAT = 1  # bit mask of the aerodynamic terms switched on
+AERO_ROT = 2
+AERO_ADD = 4  # thorax acceleration given (kinematic checks, prescribed trajectories)

@@ -145,11 +145,11 @@ def thorax_dynamics(S):
         M_plus: wp.array2d(dtype=mat66), F_plus: wp.array2d(dtype=vec6),
         M_root: wp.array2d(dtype=mat66), B_root: wp.array2d(dtype=vec6), zeta_root: wp.array2d(dtype=vec6),
         H_thorax: wp.array2d(dtype=vec6), C_thorax: wp.array2d(dtype=vec4), time: wp.array(dtype=S),
-        prescribed: wp.array(dtype=vec6),
+        wing_energy: wp.array2d(dtype=vec4), prescribed: wp.array(dtype=vec6),
         etadot_o: wp.array(dtype=vec6), tether: wp.array(dtype=vec6),
         F_joint: wp.array2d(dtype=vec6), etadot_joint: wp.array2d(dtype=vec6), joint: wp.array2d(dtype=vec4),
         momentum: wp.array(dtype=vec6), com: wp.array(dtype=vec4),
-        joint_R: wp.array2d(dtype=mat33), joint_P: wp.array2d(dtype=vec3),
+        joint_R: wp.array2d(dtype=mat33), joint_P: wp.array2d(dtype=vec3), kinetic: wp.array(dtype=S),
     ):
         """eta_dot_o (10), holding wrench, F_j (6)/(7)/(22) = M_j eta_dot_j + F_gyr,j - F_ext,j, joint torque A_j^T F_j,
         total momentum about the world origin and centre of mass."""
@@ -184,6 +184,7 @@ def thorax_dynamics(S):
             mt = mt + cw[0]
             first = first + cw[0] * (p + R * vec3(cw[1], cw[2], cw[3]))
         momentum[b] = Htot
+        kinetic[b] = S(0.5) * wp.dot(eta, Mo * eta) + wing_energy[b, 0][0] + wing_energy[b, 1][0]
         c = first / mt
         com[b] = vec4(mt, c[0], c[1], c[2])
 

@@ -14,7 +14,8 @@ def _run(sc, periods=5, spp=None):
 def test_momentum_conserved_to_integrator_accuracy(hawkmoth):
     """Vacuum, no gravity, flapping + torsion + bending: momentum drift <= 1e-6 of m_wing r0 w l at the default
     step, ~16x smaller at half the step (RK4); the centre of mass stays put."""
-    sc = hawkmoth.with_overrides({"environment.gravity": [0.0, 0.0, 0.0], "kinematics.bending_z.profile": "exp_saturating",
+    sc = hawkmoth.with_overrides({"environment.gravity": [0.0, 0.0, 0.0], "environment.air_density": 0.0,
+                                  "kinematics.bending_z.profile": "exp_saturating",
                                   "kinematics.bending_z.alpha1": 5.0})
     scale = sc["wing.mass"] * np.deg2rad(sc["kinematics.flap.amplitude_deg"]) * 2 * np.pi * sc["kinematics.flap.frequency"] \
         * sc["wing.span"]
@@ -36,6 +37,7 @@ def test_momentum_conserved_to_integrator_accuracy(hawkmoth):
 def test_free_fall_rigid_and_flapping(hawkmoth):
     """Gravity only: with no flapping the moth falls as z = -g t^2/2; while flapping its centre of mass does."""
     g = 9.81
+    hawkmoth = hawkmoth.with_overrides({"environment.air_density": 0.0})
     still = hawkmoth.with_overrides({"kinematics.flap.amplitude_deg": 0.0, "kinematics.torsion.profile": "none"})
     r = _run(still, periods=3)
     t = r.time[:, 0]

@@ -36,7 +36,7 @@ def test_closure_root_wrench_equals_F_j_of_eq22(hawkmoth):
 
 def test_static_wing_in_gravity_matches_closed_form(hawkmoth):
     """Tethered moth, wings still and straight, uniform chord: the inboard part holds the outboard part's weight."""
-    sc = hawkmoth.with_overrides({"thorax.mode": "tethered", "kinematics.flap.amplitude_deg": 0.0,
+    sc = hawkmoth.with_overrides({"thorax.mode": "tethered", "kinematics.flap.amplitude_deg": 0.0, "environment.air_density": 0.0,
                                   "kinematics.torsion.profile": "none", "wing.chord.shape": "uniform",
                                   "numerics.nodes": 11})
     sim, o = _lambda(sc, 0.0)

@@ -120,7 +120,7 @@ class PinMoth:
 def test_rigid_slice_limit_matches_pinocchio(hawkmoth, shape, min_ratio):
     """Uniform chord: smooth integrands, both discretisations second order -> ratio ~4 per doubling of N.
     Elliptic chord: c ~ sqrt(X) at root and tip limits quadrature to order 1.5 -> ratio ~2.8."""
-    sc = hawkmoth.with_overrides({"initial.zero_momentum": False, "numerics.steps_per_period": 100,
+    sc = hawkmoth.with_overrides({"initial.zero_momentum": False, "numerics.steps_per_period": 100, "environment.air_density": 0.0,
                                   "wing.chord.shape": shape})
     steps, dt = 100, 1.0 / (sc["kinematics.flap.frequency"] * 100)
     dpos, dtau = [], []

@@ -18,6 +18,7 @@ def test_builtin_scene_matches_paper_section_VII(hawkmoth):
     assert hawkmoth["wing.span"] == 0.055 and hawkmoth["wing.chord.max"] == 0.030
     total = hawkmoth["thorax.mass"] + 2 * hawkmoth["wing.mass"]
     assert math.isclose(total, 1.8e-3) and math.isclose(2 * hawkmoth["wing.mass"] / total, 0.10)
+    assert hawkmoth["environment.air_density"] == 1.2
     assert hawkmoth["kinematics.flap.amplitude_deg"] == 60.0 and hawkmoth["kinematics.flap.frequency"] == 25.0
     a1, a2, l = hawkmoth["kinematics.torsion.alpha1"], hawkmoth["kinematics.torsion.alpha2"], hawkmoth["wing.span"]
     tip = np.rad2deg(a1 * (l - (1 - np.exp(-a2 * l)) / a2))

@@ -17,7 +17,8 @@ from .scene import MAX_HARMONICS, SCHEMA, Scene, SceneError
 
 _PROFILE = {"none": L.PROFILE_NONE, "exp_saturating": L.PROFILE_EXP_SATURATING, "uniform": L.PROFILE_UNIFORM}
 _CHORD = {"uniform": L.CHORD_UNIFORM, "elliptic": L.CHORD_ELLIPTIC}
-_MODE = {"free": L.MODE_FREE, "tethered": L.MODE_TETHERED}
+_MODE = {"free": L.MODE_FREE, "tethered": L.MODE_TETHERED, "prescribed": L.MODE_PRESCRIBED}
+_COEF = {"dickinson1999": L.COEF_DICKINSON, "sinusoidal": L.COEF_SINUSOIDAL, "wang2004": L.COEF_WANG}
 STRAINS = ("kinematics.torsion", "kinematics.bending_y", "kinematics.bending_z")
 
 
@@ -41,6 +42,8 @@ def _check_array(key: str, arr: np.ndarray, batch: int) -> np.ndarray:
         want = (batch,)
     elif s.kind == "vec3":
         want = (batch, 3)
+    elif s.kind == "vec6":
+        want = (batch, 6)
     else:  # list
         want = (batch, a.shape[1] if a.ndim == 2 else -1)
     if a.shape != want or (s.kind == "list" and (a.ndim != 2 or a.shape[1] > s.max_len)):
@@ -104,6 +107,9 @@ class Model:
         self.chord_shape = _CHORD[scene["wing.chord.shape"]]
         self.profile_kinds = tuple(_PROFILE[scene[f"{s}.profile"]] for s in STRAINS)
         self.mode = _MODE[scene["thorax.mode"]]
+        self.coefficients = _COEF[scene["aerodynamics.coefficients"]]
+        self.aero_terms = (L.AERO_STAT * scene["aerodynamics.stationary"] + L.AERO_ROT * scene["aerodynamics.rotational"]
+                           + L.AERO_ADD * scene["aerodynamics.added_mass"])
         self.zero_momentum = bool(scene["initial.zero_momentum"]) and self.mode == L.MODE_FREE
         overrides = {k: _check_array(k, v, B) for k, v in (params or {}).items()}
         self.overrides = overrides
@@ -129,6 +135,9 @@ class Model:
         P[L.OMEGA] = 2.0 * np.pi * f
         P[L.GRAVITY_X:L.GRAVITY_X + 3] = val("environment.gravity").T
         P[L.AIR_DENSITY] = val("environment.air_density")
+        P[L.WIND_X:L.WIND_X + 3] = val("environment.wind").T
+        P[L.C_ROT] = val("aerodynamics.rotational_coefficient")
+        P[L.AC_FRACTION] = val("aerodynamics.center_chord_fraction")
         P[L.DT] = 1.0 / (f * self.steps_per_period)
         x = np.arange(self.nodes)[None, :] * (span / (self.nodes - 1))[:, None]
         area = (trapezoid_weights(self.nodes, span) * chord_at(scene["wing.chord.shape"], cmax, span, x)).sum(axis=1)

@@ -71,6 +71,10 @@ def _V3(default, doc, unit="", check=_any, rule="3 finite numbers", per_instance
     return Spec("vec3", default, doc, unit, per_instance, check, rule)
 
 
+def _V6(default, doc, unit="", per_instance=True):
+    return Spec("vec6", default, doc, unit, per_instance, _any, "6 finite numbers")
+
+
 def _L(doc, unit="", rule=f"a list of at most {MAX_HARMONICS - 1} finite numbers"):
     return Spec("list", [], doc, unit, True, _any, rule, max_len=MAX_HARMONICS - 1)
 
@@ -106,11 +110,24 @@ def _strain(prefix: str, what: str, profile: str, alpha1: float, alpha2: float, 
 
 SCHEMA: dict[str, Spec] = {
     "environment.gravity": _V3([0.0, 0.0, -9.81], "gravity vector in the world frame (z up)", "m/s^2"),
-    "environment.air_density": _F(1.2, "air density (0 switches aerodynamics off)", "kg/m^3", _nonneg, "a number >= 0"),
+    "environment.air_density": _F(1.2, "air density (0 switches aerodynamics off exactly)", "kg/m^3", _nonneg, "a number >= 0"),
+    "environment.wind": _V3([0.0, 0.0, 0.0], "uniform wind velocity in the world frame", "m/s"),
+    "aerodynamics.coefficients": _C("dickinson1999", ("dickinson1999", "sinusoidal", "wang2004"),
+                                    "stationary C_L, C_D fits: dickinson1999 = 0.225 + 1.58 sin(2.13a - 7.20), 1.92 - 1.55 cos(2.04a - 9.82) "
+                                    "(deg); sinusoidal = 1.8 sin 2a, 1.9 - 1.5 cos 2a; wang2004 = 1.2 sin 2a, 1.4 - cos 2a"),
+    "aerodynamics.rotational_coefficient": _F(0.75 * math.pi, "C_rot of the rotational circulation; pi (0.75 - x0) with the "
+                                              "pitch axis x0 = 0 (the leading edge, about which the sections twist)", ""),
+    "aerodynamics.center_chord_fraction": _F(0.25, "aerodynamic centre, chord fraction from the leading edge", "",
+                                             _fraction, "a number in [0, 1]"),
+    "aerodynamics.stationary": Spec("bool", True, "stationary (translational) lift and drag on", "", False, None, "true or false"),
+    "aerodynamics.rotational": Spec("bool", True, "rotational circulation on", "", False, None, "true or false"),
+    "aerodynamics.added_mass": Spec("bool", True, "flat-plate added mass on", "", False, None, "true or false"),
     "thorax.mass": _F(1.62e-3, "thorax mass", "kg", _pos, "a number > 0"),
     "thorax.semi_axes": _V3([0.020, 0.005, 0.005], "ellipsoid semi-axes along thorax x (forward), y (left), z (up)", "m",
                             lambda v: all(x > 0 for x in v), "3 numbers > 0"),
-    "thorax.mode": _C("free", ("free", "tethered"), "free flight, or thorax held fixed (reports the holding wrench)"),
+    "thorax.mode": _C("free", ("free", "tethered", "prescribed"),
+                      "free flight; tethered = thorax held fixed; prescribed = thorax moves at the constant body twist "
+                      "initial.twist (a screw motion); the last two report the holding wrench"),
     "wing.span": _F(0.055, "leading-edge length l", "m", _pos, "a number > 0"),
     "wing.chord.shape": _C("elliptic", ("elliptic", "uniform"),
                            "chord distribution c(X): elliptic = c_max sqrt(1-(2X/l-1)^2), uniform = c_max"),
@@ -135,6 +152,8 @@ SCHEMA: dict[str, Spec] = {
     "numerics.precision": _C("float64", ("float64", "float32"), "floating-point precision of the kernels"),
     "initial.position": _V3([0.0, 0.0, 0.0], "initial thorax position", "m"),
     "initial.euler_deg": _V3([0.0, 0.0, 0.0], "initial thorax attitude: roll, pitch, yaw (ZYX order)", "deg"),
+    "initial.twist": _V6([0.0] * 6, "initial thorax body twist (V, Omega); used when zero_momentum is false and by "
+                         "the prescribed mode", "m/s, rad/s"),
     "initial.zero_momentum": Spec("bool", True, "start with the thorax twist that makes the total momentum zero "
                                   "(else the thorax starts at rest)", "", False, None, "true or false"),
 }
@@ -198,8 +217,9 @@ def coerce_value(key: str, value: Any) -> Any:
         if value not in s.choices:
             raise SceneError(bad)
         return value
-    if s.kind == "vec3":
-        if (not isinstance(value, (list, tuple, np.ndarray)) or len(value) != 3 or not all(_is_num(x) for x in value)
+    if s.kind in ("vec3", "vec6"):
+        n = 3 if s.kind == "vec3" else 6
+        if (not isinstance(value, (list, tuple, np.ndarray)) or len(value) != n or not all(_is_num(x) for x in value)
                 or not all(math.isfinite(float(x)) for x in value) or not s.check([float(x) for x in value])):
             raise SceneError(bad)
         return [float(x) for x in value]

@@ -98,17 +98,21 @@ class _Sweep:
         self.H_thorax = wp.zeros((B, 2), dtype=vec6, device=device)
         self.C_thorax = wp.zeros((B, 2), dtype=vec4, device=device)
         self.aero_root = wp.zeros((B, 2, 3), dtype=vec6, device=device)
+        self.wing_energy = wp.zeros((B, 2), dtype=vec4, device=device)
         self.node_R = wp.zeros((B, 2, n), dtype=mat33, device=device)
         self.node_p = wp.zeros((B, 2, n), dtype=vec3, device=device)
         self.node_eta = wp.zeros((B, 2, n), dtype=vec6, device=device)
         self.node_zeta = wp.zeros((B, 2, n), dtype=vec6, device=device)
         self.node_F = wp.zeros((B, 2, n), dtype=vec6, device=device)
         self.node_M = wp.zeros((B, 2, n), dtype=mat66, device=device)
+        self.node_Ma = wp.zeros((B, 2, n), dtype=mat66, device=device)
+        self.node_xidot = wp.zeros((B, 2, n), dtype=vec3, device=device)
         self.store = 1 if store else 0
 
     def outputs(self):
         return [self.M_plus, self.F_plus, self.M_root, self.B_root, self.zeta_root, self.H_thorax, self.C_thorax,
-                self.aero_root, self.node_R, self.node_p, self.node_eta, self.node_zeta, self.node_F, self.node_M]
+                self.aero_root, self.wing_energy, self.node_R, self.node_p, self.node_eta, self.node_zeta, self.node_F,
+                self.node_M, self.node_Ma, self.node_xidot]
 
 
 @dataclass
@@ -133,6 +137,12 @@ class Result:
     total_mass: np.ndarray
     status: np.ndarray
     scene: Scene
+    aero_force: np.ndarray | None = None  # [T, B, 2 wings, 3 (stationary, rotational, added mass), 3] world axes
+    aero_moment: np.ndarray | None = None  # same, moment about the thorax centre, world axes
+    aero_power: np.ndarray | None = None  # [T, B, 3] power delivered by the air to the wings (stat, rot, add)
+    joint_power: np.ndarray | None = None  # [T, B, 3] actuation power: flapping joints, strain field, root pitch
+    kinetic_energy: np.ndarray | None = None  # [T, B] kinetic energy of thorax + wings (structure only)
+    frequency: np.ndarray | None = None  # [B]
     params: dict[str, np.ndarray] = field(default_factory=dict)
     snapshot_time: np.ndarray | None = None
     internal_wrench: np.ndarray | None = None  # [S, B, 2, N, 6] Lambda at the nodes (node frames)
@@ -153,7 +163,8 @@ class Result:
     def arrays(self) -> dict[str, np.ndarray]:
         out = {k: getattr(self, k) for k in ("time", "position", "quaternion", "twist", "acceleration", "joint_angle",
                                              "joint_rate", "joint_torque", "reaction_wrench", "tether_wrench",
-                                             "momentum", "com", "total_mass", "status")}
+                                             "momentum", "com", "total_mass", "status", "aero_force", "aero_moment",
+                                             "aero_power", "joint_power", "kinetic_energy")}
         if self.internal_wrench is not None:
             out.update(snapshot_time=self.snapshot_time, internal_wrench=self.internal_wrench, node_x=self.node_x)
         for k, v in self.params.items():
@@ -198,9 +209,6 @@ class Simulator:
         self.device = _check_device(device)
         self.model = Model(scene, batch, params)
         self.scene = scene
-        if np.any(self.model.params[L.AIR_DENSITY] > 0):
-            raise SceneError("environment.air_density > 0: the aerodynamic model is not implemented in this version; "
-                             "set environment.air_density = 0 (vacuum)")
         self.S = wp.float64 if self.model.precision == "float64" else wp.float32
         self.np_dtype = np.float64 if self.S == wp.float64 else np.float32
         S, B, N = self.S, self.model.batch, self.model.nodes
@@ -223,9 +231,12 @@ class Simulator:
             "etadot_joint": wp.zeros((B, 2), dtype=v6, device=dev), "joint": wp.zeros((B, 2), dtype=v4, device=dev),
             "momentum": wp.zeros(B, dtype=v6, device=dev), "com": wp.zeros(B, dtype=v4, device=dev),
             "joint_R": wp.zeros((B, 2), dtype=m33, device=dev), "joint_P": wp.zeros((B, 2), dtype=v3, device=dev),
+            "kinetic": wp.zeros(B, dtype=S, device=dev),
         }
         self._lam = wp.zeros((B, 2, N), dtype=v6, device=dev)
         self._lam_root = wp.zeros((B, 2), dtype=v6, device=dev)
+        self._add_root = wp.zeros((B, 2), dtype=v6, device=dev)
+        self._power_root = wp.zeros((B, 2), dtype=v4, device=dev)
 
     # ------------------------------------------------------------------ state
     def initial_state(self) -> State:
@@ -237,6 +248,8 @@ class Simulator:
         q = np.stack([euler_zyx_to_quat(*e) for e in eul])
         st.p.assign(pos.astype(self.np_dtype))
         st.q.assign(q.astype(self.np_dtype))
+        if self.model.mode != L.MODE_TETHERED and not self.model.zero_momentum:
+            st.eta.assign(self.model.value("initial.twist").astype(self.np_dtype))
         if self.model.zero_momentum:
             self._launch_sweep(st, self._obs_sweep)
             wp.launch(self.k_thx.zero_momentum_twist, dim=B, device=self.device,
@@ -247,7 +260,7 @@ class Simulator:
     def _launch_sweep(self, st: State, sw: _Sweep, p=None, q=None, eta=None, t=None):
         m = self.model
         wp.launch(self.k_fwd.wing_forward_sweep, dim=(m.batch, 2), device=self.device,
-                  inputs=[self.params, m.nodes, m.chord_shape, *m.profile_kinds, sw.store,
+                  inputs=[self.params, m.nodes, m.chord_shape, *m.profile_kinds, m.coefficients, m.aero_terms, sw.store,
                           p if p is not None else st.p, q if q is not None else st.q,
                           eta if eta is not None else st.eta, t if t is not None else st.t],
                   outputs=sw.outputs())
@@ -290,16 +303,21 @@ class Simulator:
             mode = L.MODE_PRESCRIBED
         wp.launch(self.k_thx.observe, dim=B, device=dev,
                   inputs=[self.params, mode, state.p, state.q, state.eta, sw.M_plus, sw.F_plus, sw.M_root, sw.B_root,
-                          sw.zeta_root, sw.H_thorax, sw.C_thorax, state.t, o["prescribed"]],
+                          sw.zeta_root, sw.H_thorax, sw.C_thorax, state.t, sw.wing_energy, o["prescribed"]],
                   outputs=[o["etadot_o"], o["tether"], o["F_joint"], o["etadot_joint"], o["joint"], o["momentum"],
-                           o["com"], o["joint_R"], o["joint_P"]])
+                           o["com"], o["joint_R"], o["joint_P"], o["kinetic"]])
         out = {k: v.numpy().copy() for k, v in o.items() if k != "prescribed"}
         if internal_wrench:
             wp.launch(self.k_bwd.wing_internal_wrench, dim=(B, 2), device=dev,
                       inputs=[m.nodes, self.span, o["etadot_joint"], sw.node_R, sw.node_p, sw.node_eta, sw.node_zeta,
-                              sw.node_F, sw.node_M], outputs=[self._lam, self._lam_root])
+                              sw.node_F, sw.node_M, sw.node_Ma, sw.node_xidot, sw.wing_energy],
+                      outputs=[self._lam, self._lam_root, self._add_root, self._power_root])
             out["internal_wrench"] = self._lam.numpy().copy()
             out["internal_wrench_root"] = self._lam_root.numpy().copy()
+            out["added_mass_root"] = self._add_root.numpy().copy()
+            out["power_root"] = self._power_root.numpy().copy()
+        out["aero_root"] = sw.aero_root.numpy().copy()
+        out["wing_energy"] = sw.wing_energy.numpy().copy()
         return out
 
     def node_kinematics(self, state: State, prescribed_acceleration=None) -> dict[str, np.ndarray]:
@@ -315,6 +333,16 @@ class Simulator:
         Wn = np.einsum("bwnji,bwj->bwni", Rn, W)
         acc = np.concatenate([Vn, Wn], axis=-1) + sw.node_zeta.numpy()
         return {"R": R_w, "p": p_w, "eta": sw.node_eta.numpy().copy(), "etadot": acc, "x": self.model.node_positions()}
+
+    @staticmethod
+    def _aero_world(st: dict, o: dict):
+        """Aerodynamic force [B,2,3(stat,rot,add),3] (world axes) and moment about the thorax centre (world axes)."""
+        F = np.stack([o["aero_root"][:, :, 0], o["aero_root"][:, :, 1], o["added_mass_root"]], axis=2).astype(np.float64)
+        Rj, Pj = o["joint_R"].astype(np.float64), o["joint_P"].astype(np.float64)
+        R_o = quat_to_matrix(st["q"].astype(np.float64))
+        f_t = np.einsum("bwij,bwcj->bwci", Rj, F[..., :3])
+        m_t = np.einsum("bwij,bwcj->bwci", Rj, F[..., 3:]) + np.cross(Pj[:, :, None, :], f_t)
+        return np.einsum("bij,bwcj->bwci", R_o, f_t), np.einsum("bij,bwcj->bwci", R_o, m_t)
 
     def _node_world(self, state: State, obs: dict):
         """World frames [B,2,N,3,3] and points [B,2,N,3] of the nodes from the last observation's sweep (eq 1, 17)."""
@@ -363,7 +391,8 @@ class Simulator:
         a = ping = initial if initial is not None else self.initial_state()
         pong = State(B, self.device, self.S)
         recs: dict[str, list] = {k: [] for k in ("time", "position", "quaternion", "twist", "acceleration", "joint",
-                                                "F_joint", "tether", "momentum", "com")}
+                                                "F_joint", "tether", "momentum", "com", "aero_force", "aero_moment",
+                                                "aero_power", "joint_power", "kinetic")}
         snaps, snap_t = [], []
         bar = _progress(progress, nsteps)
         t0 = _time.perf_counter()
@@ -375,7 +404,7 @@ class Simulator:
                 step += 1
                 if bar is not None and (step % 50 == 0 or step == nsteps):
                     bar(step, nsteps)
-            o = self.observe(a, internal_wrench=(ri in snap) or record_nodes is not None)
+            o = self.observe(a, internal_wrench=True)
             if record_nodes is not None:
                 nk = self._node_world(a, o)
                 node_R.append(nk[0][record_nodes]), node_p.append(nk[1][record_nodes])
@@ -385,6 +414,13 @@ class Simulator:
             recs["twist"].append(st["eta"]), recs["acceleration"].append(o["etadot_o"]), recs["joint"].append(o["joint"])
             recs["F_joint"].append(o["F_joint"]), recs["tether"].append(o["tether"])
             recs["momentum"].append(o["momentum"]), recs["com"].append(o["com"])
+            fw, mw = self._aero_world(st, o)
+            recs["aero_force"].append(fw), recs["aero_moment"].append(mw)
+            recs["aero_power"].append(np.stack([o["wing_energy"][..., 1].sum(1), o["wing_energy"][..., 2].sum(1),
+                                                o["power_root"][..., 0].sum(1)], axis=-1))
+            recs["joint_power"].append(np.stack([(o["joint"][..., 3] * o["joint"][..., 1]).sum(1),
+                                                 o["power_root"][..., 1].sum(1), o["power_root"][..., 2].sum(1)], axis=-1))
+            recs["kinetic"].append(o["kinetic"])
             if ri in snap:
                 snaps.append(o["internal_wrench"])
                 snap_t.append(st["t"])
@@ -397,6 +433,9 @@ class Simulator:
             twist=np.stack(recs["twist"]), acceleration=np.stack(recs["acceleration"]), joint_angle=J[..., 0],
             joint_rate=J[..., 1], joint_torque=J[..., 3], reaction_wrench=np.stack(recs["F_joint"]),
             tether_wrench=np.stack(recs["tether"]), momentum=np.stack(recs["momentum"]), com=com[..., 1:],
+            aero_force=np.stack(recs["aero_force"]), aero_moment=np.stack(recs["aero_moment"]),
+            aero_power=np.stack(recs["aero_power"]), joint_power=np.stack(recs["joint_power"]),
+            kinetic_energy=np.stack(recs["kinetic"]), frequency=self.model.frequency.copy(),
             total_mass=com[0, :, 0], status=status, scene=self.scene,
             params={k: np.asarray(v) for k, v in self.model.overrides.items()},
             snapshot_time=np.stack(snap_t) if snaps else None,
