@@ -49,8 +49,11 @@ if click is not None:
     @click.option("--usd-instances", default="4", show_default=True,
                   help="instances in the stage: a count K (the first K) or a comma list of indices")
     @click.option("--fps", default=0.0, show_default=True, help="USD frame rate (0: one frame per recorded step)")
+    @click.option("--tethered/--no-tethered", default=True, show_default=True,
+                  help="for a free-flight scene, also run it tethered and report the tethered lift")
     @click.option("--quiet", is_flag=True, help="no progress bar")
-    def run(scene_name, periods, batch, device, out, record_every, snapshots, sets, usd, usd_instances, fps, quiet):
+    def run(scene_name, periods, batch, device, out, record_every, snapshots, sets, usd, usd_instances, fps, tethered,
+            quiet):
         """Simulate SCENE and write OUT/summary.json and OUT/trajectory.npz (and a USD stage with --usd)."""
         from .simulator import Simulator
 
@@ -76,7 +79,15 @@ if click is not None:
         summary = {"scene": sc.name, "source": sc.source, "device": device, "batch": batch, "periods": periods,
                    "precision": sc["numerics.precision"], "nodes": sc["numerics.nodes"],
                    "steps_per_period": sc["numerics.steps_per_period"], **res.summary(),
-                   "units": {"time": "s", "length": "m", "torque": "N m", "momentum": "kg m/s, kg m^2/s", "mass": "kg"}}
+                   "units": {"time": "s", "length": "m", "torque": "N m", "momentum": "kg m/s, kg m^2/s", "mass": "kg",
+                             "force": "N", "power": "W"},
+                   "notes": "means over whole flapping periods after the first; lift = vertical (world z) aerodynamic "
+                            "force of both wings; aerodynamic power = power given to the air; mechanical power = "
+                            "flapping joints + strain field + root pitch"}
+        if tethered and sc["thorax.mode"] == "free":
+            tsc = sc.with_overrides({"thorax.mode": "tethered"})
+            tres = Simulator(tsc, batch=batch, device=device).run(periods=periods, record_every=record_every)
+            summary["tethered"] = tres.aero_summary()
         (outdir / "summary.json").write_text(json.dumps(summary, indent=2))
         click.echo(f"wrote {outdir / 'summary.json'} and {outdir / 'trajectory.npz'} "
                    f"({res.time.shape[0]} records x {batch} instances, {res.wall_time:.2f} s)")

@@ -143,6 +143,7 @@ class Result:
     joint_power: np.ndarray | None = None  # [T, B, 3] actuation power: flapping joints, strain field, root pitch
     kinetic_energy: np.ndarray | None = None  # [T, B] kinetic energy of thorax + wings (structure only)
     frequency: np.ndarray | None = None  # [B]
+    gravity: np.ndarray | None = None  # [B, 3]
     params: dict[str, np.ndarray] = field(default_factory=dict)
     snapshot_time: np.ndarray | None = None
     internal_wrench: np.ndarray | None = None  # [S, B, 2, N, 6] Lambda at the nodes (node frames)
@@ -174,11 +175,51 @@ class Result:
     def save_npz(self, path):
         np.savez_compressed(path, **self.arrays())
 
+    def period_mask(self) -> np.ndarray:
+        """[T, B] records inside the whole flapping periods after the first, [1/f, n/f) (all whole periods if n < 2)."""
+        f = self.frequency[None, :]
+        n = np.floor(self.time[-1:] * f + 1e-9)
+        start = np.where(n >= 2, 1.0, 0.0) / f
+        eps = 1e-9 / f
+        return (self.time >= start - eps) & (self.time < n / f - eps)
+
+    def period_mean(self, x: np.ndarray) -> np.ndarray:
+        """Mean over :meth:`period_mask` of a [T, B, ...] array (uniform records: exact mean over whole periods)."""
+        m = self.period_mask()
+        m = m.reshape(m.shape + (1,) * (x.ndim - 2))
+        return (x * m).sum(axis=0) / m.sum(axis=0)
+
+    @property
+    def lift(self) -> np.ndarray:
+        """[T, B] total vertical aerodynamic force (N), both wings, all components."""
+        return self.aero_force[..., 2].sum(axis=(2, 3))
+
+    def aero_summary(self) -> dict[str, Any]:
+        """Period means (after the first period) of lift, its components, horizontal force and powers."""
+        weight = self.total_mass * np.linalg.norm(self.gravity, axis=-1)
+        Fz = self.aero_force[..., 2].sum(axis=2)  # [T, B, 3] per component
+        lift = self.period_mean(Fz.sum(-1))
+        out = {
+            "mean_lift_N": lift.tolist(),
+            "lift_to_weight": (lift / np.where(weight > 0, weight, np.nan)).tolist(),
+            "weight_N": weight.tolist(),
+            "mean_lift_components_N": {k: self.period_mean(Fz[..., i]).tolist()
+                                       for i, k in enumerate(("stationary", "rotational", "added_mass"))},
+            "mean_horizontal_force_N": self.period_mean(self.aero_force[..., :2].sum(axis=(2, 3))).tolist(),
+            "mean_aerodynamic_power_W": (-self.period_mean(self.aero_power.sum(-1))).tolist(),
+            "mean_mechanical_power_W": self.period_mean(self.joint_power.sum(-1)).tolist(),
+            "mean_flapping_power_W": self.period_mean(self.joint_power[..., 0]).tolist(),
+            "mean_positive_mechanical_power_W": self.period_mean(np.maximum(self.joint_power.sum(-1), 0)).tolist(),
+        }
+        return out
+
     def summary(self) -> dict[str, Any]:
-        """Key scalar results per instance (lists over the batch), with units."""
+        """Key scalar results per instance (lists over the batch), with units in the key names."""
         T = self.time.shape[0]
         disp = self.position[-1] - self.position[0]
         return {
+            "mode": self.scene["thorax.mode"],
+            **self.aero_summary(),
             "instances": int(self.status.shape[0]),
             "records": int(T),
             "final_time_s": self.time[-1].tolist(),
@@ -436,6 +477,7 @@ class Simulator:
             aero_force=np.stack(recs["aero_force"]), aero_moment=np.stack(recs["aero_moment"]),
             aero_power=np.stack(recs["aero_power"]), joint_power=np.stack(recs["joint_power"]),
             kinetic_energy=np.stack(recs["kinetic"]), frequency=self.model.frequency.copy(),
+            gravity=self.model.value("environment.gravity"),
             total_mass=com[0, :, 0], status=status, scene=self.scene,
             params={k: np.asarray(v) for k, v in self.model.overrides.items()},
             snapshot_time=np.stack(snap_t) if snaps else None,
