@@ -119,6 +119,22 @@ if click is not None:
         click.echo(f"wrote {_preview(usd_file, frame, out)}")
 
 
+if click is not None:
+
+    @cli.command()
+    @click.argument("scene_name", default="hawkmoth")
+    @click.option("--out", "out", default="figures", show_default=True, type=click.Path(file_okay=False))
+    @click.option("--periods", default=5.0, show_default=True)
+    @click.option("--device", default="cpu", show_default=True)
+    @click.option("--set", "sets", multiple=True, metavar="KEY=VALUE", help="override a scene value (repeatable)")
+    def figures(scene_name, out, periods, device, sets):
+        """Write the paper's Figs 5-8 (thorax position, internal torques, lift of one wing, reaction torques) as PNG."""
+        from .figures import make_figures
+
+        for name, path in make_figures(_scene(scene_name, sets), out, periods=periods, device=device).items():
+            click.echo(f"{name}: {path}")
+
+
 def main(argv=None):
     if click is None:  # pragma: no cover
         print("warpmoth: the command line needs click and tqdm: pip install 'warpmoth[cli]'", file=sys.stderr)
