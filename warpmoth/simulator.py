@@ -175,19 +175,35 @@ class Result:
     def save_npz(self, path):
         np.savez_compressed(path, **self.arrays())
 
-    def period_mask(self) -> np.ndarray:
-        """[T, B] records inside the whole flapping periods after the first, [1/f, n/f) (all whole periods if n < 2)."""
-        f = self.frequency[None, :]
-        n = np.floor(self.time[-1:] * f + 1e-9)
+    def period_weights(self) -> np.ndarray:
+        """[T, B] quadrature weights of the mean over the whole flapping periods after the first, [1/f, n/f]
+        (all whole periods if n < 2): composite Simpson on the uniform records (trapezoid for an odd count of
+        intervals), so the mean is exact to the records' accuracy for smooth, also non-periodic, signals."""
+        f = self.frequency
+        n = np.floor(self.time[-1] * f + 1e-9)
         start = np.where(n >= 2, 1.0, 0.0) / f
-        eps = 1e-9 / f
-        return (self.time >= start - eps) & (self.time < n / f - eps)
+        end = n / f
+        W = np.zeros(self.time.shape)
+        for b in range(self.time.shape[1]):
+            eps = 1e-9 / f[b]
+            idx = np.nonzero((self.time[:, b] >= start[b] - eps) & (self.time[:, b] <= end[b] + eps))[0]
+            m = len(idx) - 1
+            if m < 1:
+                W[idx, b] = 1.0
+                continue
+            w = np.ones(m + 1)
+            if m % 2 == 0:
+                w[1:-1:2], w[2:-1:2] = 4.0, 2.0
+            else:
+                w[0] = w[-1] = 0.5
+            W[idx, b] = w
+        return W
 
     def period_mean(self, x: np.ndarray) -> np.ndarray:
-        """Mean over :meth:`period_mask` of a [T, B, ...] array (uniform records: exact mean over whole periods)."""
-        m = self.period_mask()
-        m = m.reshape(m.shape + (1,) * (x.ndim - 2))
-        return (x * m).sum(axis=0) / m.sum(axis=0)
+        """Mean over the whole periods after the first (:meth:`period_weights`) of a [T, B, ...] array."""
+        w = self.period_weights()
+        w = w.reshape(w.shape + (1,) * (x.ndim - 2))
+        return (x * w).sum(axis=0) / w.sum(axis=0)
 
     @property
     def lift(self) -> np.ndarray:
