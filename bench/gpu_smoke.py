@@ -28,10 +28,18 @@ def main(out):
     # 1) CUDA vs CPU, float64, mixed batch of 64 (first 8 compared)
     p = designs(64)
     gpu = warpmoth.Simulator(base, batch=64, device=dev, params=p).run(periods=1, record_every=50, snapshots=1)
-    cpu = warpmoth.Simulator(base, batch=8, device="cpu", params={k: v[:8] for k, v in p.items()}).run(
-        periods=1, record_every=50, snapshots=1)
-    for name in ("position", "twist", "joint_torque", "momentum", "internal_wrench"):
-        a, b = getattr(gpu, name)[:, :8], getattr(cpu, name)
+    names = ("position", "twist", "joint_torque", "momentum", "internal_wrench", "aero_force")
+    ref_path = "bench/cpu_reference.npz"
+    if "cpu" in [d.alias for d in wp.get_devices()]:
+        cpu = warpmoth.Simulator(base, batch=8, device="cpu", params={k: v[:8] for k, v in p.items()}).run(
+            periods=1, record_every=50, snapshots=1)
+        ref = {n: getattr(cpu, n) for n in names}
+        if dev == "cpu":
+            np.savez(ref_path, **ref)
+    else:  # no C++ compiler for Warp's CPU backend on the GPU machine: use the stored CPU run of the same designs
+        ref = dict(np.load(ref_path))
+    for name in names:
+        a, b = getattr(gpu, name)[:, :8], ref[name]
         info["checks"][name + "_max_rel_diff"] = float(np.abs(a - b).max() / np.abs(b).max())
     info["checks"]["status_ok"] = int((gpu.status == 0).sum())
     # 2) throughput with the step captured as a CUDA graph (ping-pong pair of steps)
