@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import sys
+import time
 from pathlib import Path
 
 try:
@@ -133,6 +134,43 @@ if click is not None:
 
         for name, path in make_figures(_scene(scene_name, sets), out, periods=periods, device=device).items():
             click.echo(f"{name}: {path}")
+
+
+if click is not None:
+
+    @cli.command()
+    @click.argument("spec_file", type=click.Path(dir_okay=False))
+    @click.option("--out", "out", required=True, type=click.Path(), help="Zarr store (created, or resumed)")
+    @click.option("--batch", default=None, type=int, help="instances per batch (default: the spec's, or automatic)")
+    @click.option("--device", default=None, help="cpu, cuda or cuda:N (default: the spec's)")
+    @click.option("--scheduler", default=None, help="address of a dask.distributed scheduler (default: in-process)")
+    @click.option("--quiet", is_flag=True, help="no progress bar")
+    def scan(spec_file, out, batch, device, scheduler, quiet):
+        """Run (or resume) the design scan SPEC_FILE into the Zarr store OUT."""
+        from .scan import ScanSpec, run_scan
+
+        spec = ScanSpec.from_toml(spec_file)
+        client = None
+        if scheduler:
+            from distributed import Client
+
+            client = Client(scheduler)
+        t0 = time.perf_counter()
+        ds = run_scan(spec, out, batch=batch, device=device, client=client, progress=not quiet)
+        n_ok = int((ds["status"].values == 0).sum())
+        click.echo(f"wrote {out}: {ds.sizes['design']} designs ({n_ok} ok) in {time.perf_counter() - t0:.1f} s")
+
+    @cli.command("scan-plot")
+    @click.argument("store", type=click.Path(exists=True))
+    @click.option("--metric", default="mean_lift_N", show_default=True)
+    @click.option("--x", "x", default=None, help="parameter on the x axis (default: the first)")
+    @click.option("--y", "y", default=None, help="parameter on the y axis (default: the second, if any)")
+    @click.option("--out", "out", default="scan.png", show_default=True)
+    def scan_plot(store, metric, x, y, out):
+        """Plot a metric of a scan store over one or two parameters (PNG)."""
+        from .scan import plot_scan
+
+        click.echo(f"wrote {plot_scan(store, metric, out, x=x, y=y)}")
 
 
 def main(argv=None):

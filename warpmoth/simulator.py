@@ -143,6 +143,7 @@ class Result:
     joint_power: np.ndarray | None = None  # [T, B, 3] actuation power: flapping joints, strain field, root pitch
     kinetic_energy: np.ndarray | None = None  # [T, B] kinetic energy of thorax + wings (structure only)
     frequency: np.ndarray | None = None  # [B]
+    peak_internal_torque: np.ndarray | None = None  # [B, 3] max |angular part of Lambda| (s, n, a) over records, span, wings
     gravity: np.ndarray | None = None  # [B, 3]
     params: dict[str, np.ndarray] = field(default_factory=dict)
     snapshot_time: np.ndarray | None = None
@@ -445,6 +446,7 @@ class Simulator:
             if not record_nodes or any(i < 0 or i >= B for i in record_nodes):
                 raise SceneError(f"record_nodes = {record_nodes}: instance indices must be in [0, {B - 1}]")
         node_R, node_p, node_lam = [], [], []
+        peak_lam = np.zeros((B, 3))
         a = ping = initial if initial is not None else self.initial_state()
         pong = State(B, self.device, self.S)
         recs: dict[str, list] = {k: [] for k in ("time", "position", "quaternion", "twist", "acceleration", "joint",
@@ -462,6 +464,7 @@ class Simulator:
                 if bar is not None and (step % 50 == 0 or step == nsteps):
                     bar(step, nsteps)
             o = self.observe(a, internal_wrench=True)
+            peak_lam = np.maximum(peak_lam, np.abs(o["internal_wrench"][..., 3:]).max(axis=(1, 2)))
             if record_nodes is not None:
                 nk = self._node_world(a, o)
                 node_R.append(nk[0][record_nodes]), node_p.append(nk[1][record_nodes])
@@ -493,7 +496,7 @@ class Simulator:
             aero_force=np.stack(recs["aero_force"]), aero_moment=np.stack(recs["aero_moment"]),
             aero_power=np.stack(recs["aero_power"]), joint_power=np.stack(recs["joint_power"]),
             kinetic_energy=np.stack(recs["kinetic"]), frequency=self.model.frequency.copy(),
-            gravity=self.model.value("environment.gravity"),
+            gravity=self.model.value("environment.gravity"), peak_internal_torque=peak_lam,
             total_mass=com[0, :, 0], status=status, scene=self.scene,
             params={k: np.asarray(v) for k, v in self.model.overrides.items()},
             snapshot_time=np.stack(snap_t) if snaps else None,
