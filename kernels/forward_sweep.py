@@ -185,8 +185,7 @@ def forward_sweep(S):
         zeta = vec6()
         GR, eta, zeta = elementary_rotation(GR, eta, zeta, 0, pl[0], pl[1], pl[2])
         Mj = mat66()
-        Fgyr = vec6()
-        Fext = vec6()
+        Bsum = vec6()
         Faero_stat = vec6()
         Faero_rot = vec6()
         Hj = vec6()
@@ -201,16 +200,17 @@ def forward_sweep(S):
                 xa = x - dX
                 px = profile_integral(kind_x, params[L.PROFILE, b], params[L.PROFILE + 1, b], xa, x)
                 Gp, eta, zeta = elementary_translation(GR, Gp, eta, zeta, half * dX)
-                if kind_x != L.PROFILE_NONE:
-                    GR, eta, zeta = elementary_rotation(GR, eta, zeta, 0, half * px * hx[0], half * px * hx[1], half * px * hx[2])
                 if kind_y != L.PROFILE_NONE or kind_z != L.PROFILE_NONE:
                     py = profile_integral(kind_y, params[L.PROFILE + 2, b], params[L.PROFILE + 3, b], xa, x)
                     pz = profile_integral(kind_z, params[L.PROFILE + 4, b], params[L.PROFILE + 5, b], xa, x)
+                    GR, eta, zeta = elementary_rotation(GR, eta, zeta, 0, half * px * hx[0], half * px * hx[1], half * px * hx[2])
                     GR, eta, zeta = elementary_rotation(GR, eta, zeta, 1, half * py * hy[0], half * py * hy[1], half * py * hy[2])
                     GR, eta, zeta = elementary_rotation(GR, eta, zeta, 2, pz * hz[0], pz * hz[1], pz * hz[2])
                     GR, eta, zeta = elementary_rotation(GR, eta, zeta, 1, half * py * hy[0], half * py * hy[1], half * py * hy[2])
-                if kind_x != L.PROFILE_NONE:
                     GR, eta, zeta = elementary_rotation(GR, eta, zeta, 0, half * px * hx[0], half * px * hx[1], half * px * hx[2])
+                elif kind_x != L.PROFILE_NONE:
+                    # torsion alone: the two half rotations about s are one exp(q_x A_s) (same one-parameter subgroup)
+                    GR, eta, zeta = elementary_rotation(GR, eta, zeta, 0, px * hx[0], px * hx[1], px * hx[2])
                 Gp, eta, zeta = elementary_translation(GR, Gp, eta, zeta, half * dX)
             weight = dX
             if i == 0 or i == n_nodes - 1:
@@ -221,16 +221,16 @@ def forward_sweep(S):
             Mu = Ms + Ma  # structural + added mass (its eta_dot part enters M_j, its velocity part F_gyr)
             # external wrench density: gravity (eq 25 integrand) + stationary and rotational aerodynamics (eq 27)
             GRt = wp.transpose(GR)
-            Fgrav = Ms * sp.join(GRt * g_j, vec3(zero, zero, zero))
+            g_node = GRt * g_j
+            Fgrav = sp.join((mu + sigma * c) * g_node, wp.cross(vec3(zero, zero, side * sigma * c * c * half), g_node))
             fs, fr = aero.section_wrench(aero_terms, coef_model, rho, c, side, x_ac, c_rot, eta, GRt * wind_j)
             Fbar = Fgrav + fs + fr
-            A = sp.twist_to_child_matrix(GR, Gp)
-            Mj = Mj + weight * sp.congruence(A, Mu)
-            Fgyr = Fgyr + weight * sp.wrench_to_parent(GR, Gp, Mu * zeta - sp.coad(eta, Mu * eta))
-            Fext = Fext + weight * sp.wrench_to_parent(GR, Gp, Fbar)
-            h = Ms * eta  # structural momentum (the fluid's impulse is not counted)
-            Hj = Hj + weight * sp.wrench_to_parent(GR, Gp, h)
+            Mj = Mj + weight * sp.congruence_pose(GR, Gp, Mu)
+            # F_gyr,j - F_ext,j accumulated together (26) - (25): one transport per node
+            Bsum = Bsum + weight * sp.wrench_to_parent(GR, Gp, Mu * zeta - sp.coad(eta, Mu * eta) - Fbar)
             if store == 1:
+                h = Ms * eta  # structural momentum (the fluid's impulse is not counted)
+                Hj = Hj + weight * sp.wrench_to_parent(GR, Gp, h)
                 Faero_stat = Faero_stat + weight * sp.wrench_to_parent(GR, Gp, fs)
                 Faero_rot = Faero_rot + weight * sp.wrench_to_parent(GR, Gp, fr)
                 kinetic = kinetic + weight * half * wp.dot(eta, h)
@@ -251,12 +251,11 @@ def forward_sweep(S):
                 node_F[b, w, i] = Fbar
                 node_M[b, w, i] = Mu
         # --- transport to the thorax frame, eqs (11)-(12)
-        Aj = sp.twist_to_child_matrix(R_oj, P_oj)
-        M_plus[b, w] = sp.congruence(Aj, Mj)
-        F_plus[b, w] = sp.wrench_to_parent(R_oj, P_oj, Fext - Fgyr - Mj * zeta_j)
+        M_plus[b, w] = sp.congruence_pose(R_oj, P_oj, Mj)
+        F_plus[b, w] = sp.wrench_to_parent(R_oj, P_oj, -Bsum - Mj * zeta_j)
         if store == 1:
             M_root[b, w] = Mj
-            B_root[b, w] = Fgyr - Fext
+            B_root[b, w] = Bsum
             zeta_root[b, w] = zeta_j
             H_thorax[b, w] = sp.wrench_to_parent(R_oj, P_oj, Hj)
             com = P_oj + R_oj * (first / mass)

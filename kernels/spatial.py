@@ -128,6 +128,37 @@ def spatial(S):
         return wp.transpose(A) * (M * A)
 
     @wp.func
+    def congruence_pose(R: mat33, p: vec3, M: mat66) -> mat66:
+        """Ad_{g^-1}^T M Ad_{g^-1} for symmetric M (eq 24), by 3x3 blocks: B_ij = R M_ij R^T, P = p^,
+        [[B11, B12 - B11 P], [P B11 + B21, B22 + P B12 - B21 P - P B11 P]] (about half the work of two 6x6 products)."""
+        M11 = mat33()
+        M12 = mat33()
+        M22 = mat33()
+        for i in range(3):
+            for j in range(3):
+                M11[i, j] = M[i, j]
+                M12[i, j] = M[i, j + 3]
+                M22[i, j] = M[i + 3, j + 3]
+        Rt = wp.transpose(R)
+        B11 = R * M11 * Rt
+        B12 = R * M12 * Rt
+        B21 = wp.transpose(B12)
+        B22 = R * M22 * Rt
+        P = hat(p)
+        PB11 = P * B11
+        TR = B12 - B11 * P
+        BL = PB11 + B21
+        BR = B22 + P * B12 - B21 * P - PB11 * P
+        out = mat66()
+        for i in range(3):
+            for j in range(3):
+                out[i, j] = B11[i, j]
+                out[i, j + 3] = TR[i, j]
+                out[i + 3, j] = BL[i, j]
+                out[i + 3, j + 3] = BR[i, j]
+        return out
+
+    @wp.func
     def rigid_inertia(m: S, ms: vec3, I: mat33) -> mat66:
         """6x6 inertia (eq 8): [[m 1, -ms^], [ms^, I]] with I about the frame origin."""
         H = hat(ms)

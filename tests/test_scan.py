@@ -73,9 +73,11 @@ def test_sigkill_mid_run_then_rerun(tmp_path):
                          '"kinematics.torsion.phase_deg" = { min = 0.0, max = 180.0, count = 40 }\n')
     store = tmp_path / "k.zarr"
     cmd = [sys.executable, "-m", "warpmoth.cli", "scan", str(spec_file), "--out", str(store), "--quiet"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    # run from tmp_path: the repository root on sys.path would shadow the installed package
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=tmp_path)
     t0 = time.time()
-    while time.time() - t0 < 120:
+    while time.time() - t0 < 300:
+        assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
         if store.exists():
             try:
                 if ScanStore(store).done().sum() >= 3:
@@ -87,7 +89,7 @@ def test_sigkill_mid_run_then_rerun(tmp_path):
     proc.wait()
     n_before = int(ScanStore(store).done().sum())
     assert 3 <= n_before < 40
-    assert subprocess.run(cmd, capture_output=True).returncode == 0
+    assert subprocess.run(cmd, capture_output=True, cwd=tmp_path).returncode == 0
     ref = run_scan(ScanSpec.from_toml(spec_file), tmp_path / "ref.zarr")
     _equal(ref, ScanStore(store).open())
 

@@ -17,7 +17,8 @@ def _eval(R: wp.array(dtype=wp.mat33d), p: wp.array(dtype=wp.vec3d), x: wp.array
           F: wp.array(dtype=sp.vec6), q: wp.array(dtype=wp.vec4d),
           to_parent: wp.array(dtype=sp.vec6), to_child: wp.array(dtype=sp.vec6), w_child: wp.array(dtype=sp.vec6),
           w_parent: wp.array(dtype=sp.vec6), adx: wp.array(dtype=sp.vec6), coadF: wp.array(dtype=sp.vec6),
-          Amat: wp.array(dtype=sp.mat66), qR: wp.array(dtype=wp.mat33d)):
+          Amat: wp.array(dtype=sp.mat66), qR: wp.array(dtype=wp.mat33d), Msym: wp.array(dtype=sp.mat66),
+          cong: wp.array(dtype=sp.mat66)):
     i = wp.tid()
     to_parent[i] = sp.twist_to_parent(R[i], p[i], x[i])
     to_child[i] = sp.twist_to_child(R[i], p[i], x[i])
@@ -27,6 +28,7 @@ def _eval(R: wp.array(dtype=wp.mat33d), p: wp.array(dtype=wp.vec3d), x: wp.array
     coadF[i] = sp.coad(x[i], F[i])
     Amat[i] = sp.twist_to_child_matrix(R[i], p[i])
     qR[i] = sp.quat_to_rot(q[i])
+    cong[i] = sp.congruence_pose(R[i], p[i], Msym[i])
 
 
 @wp.kernel
@@ -64,9 +66,14 @@ def _run(n=16, seed=0):
     F = rng.normal(size=(n, 6))
     q = rng.normal(size=(n, 4))
     q /= np.linalg.norm(q, axis=1, keepdims=True)
+    X = rng.normal(size=(n, 6, 6))
+    Msym = X @ X.transpose(0, 2, 1)
     outs = [wp.zeros(n, dtype=sp.vec6) for _ in range(6)] + [wp.zeros(n, dtype=sp.mat66), wp.zeros(n, dtype=wp.mat33d)]
+    cong = wp.zeros(n, dtype=sp.mat66)
     wp.launch(_eval, n, inputs=[wp.array(R, dtype=wp.mat33d), wp.array(p, dtype=wp.vec3d), wp.array(x, dtype=sp.vec6),
-                                wp.array(F, dtype=sp.vec6), wp.array(q, dtype=wp.vec4d)], outputs=outs)
+                                wp.array(F, dtype=sp.vec6), wp.array(q, dtype=wp.vec4d)],
+              outputs=outs + [wp.array(Msym, dtype=sp.mat66), cong])
+    _run.cong = (Msym, cong.numpy())
     return (R, p, x, F, q), [o.numpy() for o in outs]
 
 
@@ -83,6 +90,10 @@ def test_adjoint_matches_definition_and_printed_eq29():
         Rt = R[i].T
         printed = np.block([[Rt, -Rt @ hat3(p[i])], [np.zeros((3, 3)), Rt]])
         np.testing.assert_allclose(Amat[i], printed, atol=1e-12)
+        # block congruence (eq 24 transport) = Ad_{g^-1}^T M Ad_{g^-1}
+        Msym, cong = _run.cong
+        Ai = np.linalg.inv(Ad)
+        np.testing.assert_allclose(cong[i], Ai.T @ Msym[i] @ Ai, rtol=1e-12, atol=1e-12 * np.abs(Msym[i]).max())
         # duality: Ad*_g = Ad_g^T
         np.testing.assert_allclose(wc[i], Ad.T @ F[i], atol=1e-12)
         np.testing.assert_allclose(wpar[i], np.linalg.inv(Ad).T @ F[i], atol=1e-12)
