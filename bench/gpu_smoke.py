@@ -42,8 +42,8 @@ def main(out):
         a, b = getattr(gpu, name)[:, :8], ref[name]
         info["checks"][name + "_max_rel_diff"] = float(np.abs(a - b).max() / np.abs(b).max())
     info["checks"]["status_ok"] = int((gpu.status == 0).sum())
-    # 2) throughput with the step captured as a CUDA graph (ping-pong pair of steps)
-    for prec in ("float32", "float64"):
+    # 2) throughput with the step captured as a CUDA graph (ping-pong pair of steps); --checks-only skips it
+    for prec in (() if "--checks-only" in sys.argv else ("float32", "float64")):
         for N in (16, 32, 64):
             for B in (1024, 16384, 131072):
                 if prec == "float64" and B > 16384 and N > 32:
@@ -81,4 +81,4 @@ def main(out):
 
 
 if __name__ == "__main__":
-    main(sys.argv[1] if len(sys.argv) > 1 else ".")
+    main(sys.argv[1] if len(sys.argv) > 1 and not sys.argv[1].startswith("--") else ".")

@@ -291,6 +291,8 @@ class Simulator:
             "joint_R": wp.zeros((B, 2), dtype=m33, device=dev), "joint_P": wp.zeros((B, 2), dtype=v3, device=dev),
             "kinetic": wp.zeros(B, dtype=S, device=dev),
         }
+        self._pong = None
+        self._graph = None
         self._lam = wp.zeros((B, 2, N), dtype=v6, device=dev)
         self._lam_root = wp.zeros((B, 2), dtype=v6, device=dev)
         self._add_root = wp.zeros((B, 2), dtype=v6, device=dev)
@@ -347,6 +349,29 @@ class Simulator:
                   inputs=[self.params, m.mode, y.p, y.q, y.eta, y.t, y.step, y.status, last.q, last.eta,
                           sw.M_plus, sw.F_plus, k1p, k1q, k1e, k2p, k2q, k2e, k3p, k3q, k3e],
                   outputs=[state_out.p, state_out.q, state_out.eta, state_out.t, state_out.step, state_out.status])
+
+    def advance(self, state: State, n: int, use_graph: bool = True) -> State:
+        """Advance ``state`` by n steps in place (ping-pong through an internal buffer).  With ``use_graph`` the step
+        pair is captured once as a graph (CUDA graph on GPUs, Warp's CPU graph on the CPU) and replayed, so there is
+        no launch overhead and no host synchronisation inside the loop."""
+        if n <= 0:
+            return state
+        if self._pong is None:
+            self._pong = State(self.model.batch, self.device, self.S)
+        if use_graph and n >= 2:
+            key = id(state)
+            if self._graph is None or self._graph[0] != key:
+                with wp.ScopedCapture(device=self.device) as cap:
+                    self.step(state, self._pong)
+                    self.step(self._pong, state)
+                self._graph = (key, cap.graph, state)
+            for _ in range(n // 2):
+                wp.capture_launch(self._graph[1])
+            n -= 2 * (n // 2)
+        for _ in range(n):
+            self.step(state, self._pong)
+            state.assign(self._pong)
+        return state
 
     # ------------------------------------------------------------------ observation
     def observe(self, state: State, internal_wrench: bool = False, prescribed_acceleration=None) -> dict[str, np.ndarray]:
@@ -417,7 +442,7 @@ class Simulator:
     # ------------------------------------------------------------------ run
     def run(self, periods: float = 5, record_every: int = 1, snapshots: int | list[int] | None = None,
             progress: bool | Callable[[int, int], None] = False, initial: State | None = None,
-            record_nodes: list[int] | None = None) -> Result:
+            record_nodes: list[int] | None = None, use_graph: bool = True) -> Result:
         """Integrate ``periods`` flapping periods (periods * steps_per_period steps) and record every ``record_every``
         steps.  ``snapshots``: record indices (or a count, spread evenly) at which the Lambda field is stored.
         ``record_nodes``: instance indices whose node poses and Lambda are kept at every record (USD export)."""
@@ -447,8 +472,8 @@ class Simulator:
                 raise SceneError(f"record_nodes = {record_nodes}: instance indices must be in [0, {B - 1}]")
         node_R, node_p, node_lam = [], [], []
         peak_lam = np.zeros((B, 3))
-        a = ping = initial if initial is not None else self.initial_state()
-        pong = State(B, self.device, self.S)
+        a = State(B, self.device, self.S)
+        a.assign(initial if initial is not None else self.initial_state())
         recs: dict[str, list] = {k: [] for k in ("time", "position", "quaternion", "twist", "acceleration", "joint",
                                                 "F_joint", "tether", "momentum", "com", "aero_force", "aero_moment",
                                                 "aero_power", "joint_power", "kinetic")}
@@ -458,10 +483,10 @@ class Simulator:
         step = 0
         for ri, target in enumerate(rec_steps):
             while step < target:
-                self.step(a, pong if a is ping else ping)
-                a = pong if a is ping else ping
-                step += 1
-                if bar is not None and (step % 50 == 0 or step == nsteps):
+                k = min(target - step, 50)
+                self.advance(a, k, use_graph=use_graph)
+                step += k
+                if bar is not None:
                     bar(step, nsteps)
             o = self.observe(a, internal_wrench=True)
             peak_lam = np.maximum(peak_lam, np.abs(o["internal_wrench"][..., 3:]).max(axis=(1, 2)))
