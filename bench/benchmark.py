@@ -125,6 +125,10 @@ def main():
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--min-time", type=float, default=0.3)
     ap.add_argument("--cold-only", action="store_true", help="only the cold-start measurement")
+    ap.add_argument("--batches", default="", help="comma list of batch sizes (default: the full sweep)")
+    ap.add_argument("--nodes", default="16,32,64")
+    ap.add_argument("--precisions", default="float32,float64")
+    ap.add_argument("--no-cold", action="store_true", help="skip the cold-start measurement")
     args = ap.parse_args()
     if args.cold_only:
         print(json.dumps({p: cold_start(args.device, p) for p in ("float32", "float64")}))
@@ -136,13 +140,15 @@ def main():
     batches = [1, 16, 256, 1024, 4096, 16384, 65536, 262144] if gpu else [1, 16, 256, 1024, 4096]
     if args.quick:
         batches = [1, 1024, 16384] if gpu else [1, 256]
+    if args.batches:
+        batches = [int(x) for x in args.batches.split(",")]
     info = {"device": dev, "device_name": name, "host": platform.node(), "cpu": platform.processor(),
             "warp": wp.__version__, "date": time.strftime("%Y-%m-%d"), "command": " ".join(sys.argv),
             "flop_per_moth_step": {n: flops_per_moth_step(n) for n in (16, 32, 64)}, "runs": []}
     peak = next((v for k, v in PEAK.items() if k in name), None)
     base = warpmoth.load_scene("hawkmoth")
-    for prec in ("float32", "float64"):
-        for n in (16, 32, 64):
+    for prec in args.precisions.split(","):
+        for n in [int(x) for x in args.nodes.split(",")]:
             sc = base.with_overrides({"numerics.precision": prec, "numerics.nodes": n})
             for B in batches:
                 if not gpu and B * n > 4096 * 32:
@@ -154,7 +160,8 @@ def main():
                     row["fraction_of_peak"] = row["flop_per_s"] / peak[prec]
                 info["runs"].append(row)
                 print(f"{name} {prec} N={n} B={B}: {rate:.3e} moth-steps/s, {mem / 1024:.1f} KiB/instance", flush=True)
-    info["cold_start"] = {p: cold_start(dev, p) for p in ("float32", "float64")}
+    if not args.no_cold:
+        info["cold_start"] = {p: cold_start(dev, p) for p in ("float32", "float64")}
     if not gpu:
         info["numpy"] = numpy_comparison(base)
         print(json.dumps(info["numpy"], indent=1))
@@ -162,7 +169,7 @@ def main():
     tag = "cuda" if gpu else "cpu"
     with open(os.path.join(args.out, f"benchmark_{tag}.json"), "w") as f:
         json.dump(info, f, indent=1)
-    print(json.dumps(info["cold_start"]))
+    print(json.dumps(info.get("cold_start")))
     try:
         plot(info, os.path.join(args.out, f"benchmark_{tag}.png"))
     except ImportError:
