@@ -153,5 +153,17 @@ def test_dask_local_cluster_equals_local_run(tmp_path):
             distributed.Client(cluster) as client:
         dist = run_scan(spec(batch=2), tmp_path / "dask.zarr", client=client)
         workers = client.run(os.getpid)
+        from warpmoth.scan import worker_device
+
+        pinned = client.run(worker_device, ["cuda:0", "cuda:1"])  # each worker gets its own device
+        assert sorted(pinned.values()) == ["cuda:0", "cuda:1"]
     assert len(workers) == 2
     _equal(local, dist)
+
+
+def test_one_worker_per_device(tmp_path):
+    """The multi-GPU path (one pinned worker per device) run with two CPU 'devices': same store as the local run."""
+    pytest.importorskip("distributed")
+    local = run_scan(spec(batch=1), tmp_path / "local.zarr")
+    multi = run_scan(spec(batch=1), tmp_path / "multi.zarr", devices=["cpu", "cpu"])
+    _equal(local, multi)

@@ -144,8 +144,11 @@ if click is not None:
     @click.option("--batch", default=None, type=int, help="instances per batch (default: the spec's, or automatic)")
     @click.option("--device", default=None, help="cpu, cuda or cuda:N (default: the spec's)")
     @click.option("--scheduler", default=None, help="address of a dask.distributed scheduler (default: in-process)")
+    @click.option("--devices", default=None,
+                  help="comma list, one Dask worker per device pinned to it, e.g. cuda:0,cuda:1 (a local cluster "
+                       "unless --scheduler is given)")
     @click.option("--quiet", is_flag=True, help="no progress bar")
-    def scan(spec_file, out, batch, device, scheduler, quiet):
+    def scan(spec_file, out, batch, device, scheduler, devices, quiet):
         """Run (or resume) the design scan SPEC_FILE into the Zarr store OUT."""
         from .scan import ScanSpec, run_scan
 
@@ -156,7 +159,8 @@ if click is not None:
 
             client = Client(scheduler)
         t0 = time.perf_counter()
-        ds = run_scan(spec, out, batch=batch, device=device, client=client, progress=not quiet)
+        devs = [d.strip() for d in devices.split(",") if d.strip()] if devices else None
+        ds = run_scan(spec, out, batch=batch, device=device, client=client, progress=not quiet, devices=devs)
         n_ok = int((ds["status"].values == 0).sum())
         click.echo(f"wrote {out}: {ds.sizes['design']} designs ({n_ok} ok) in {time.perf_counter() - t0:.1f} s")
 

@@ -206,11 +206,24 @@ def _metrics_from_result(res, spec: ScanSpec) -> dict[str, np.ndarray]:
     return {k: out[k] for k in spec.metrics}
 
 
-def run_designs(spec_dict: dict, values: np.ndarray, device: str = "cpu") -> dict[str, np.ndarray]:
+def worker_device(devices: list[str]) -> str:
+    """The device of the Dask worker running this task: devices[worker name % len(devices)] (LocalCluster names
+    its workers 0, 1, ...), so each worker stays pinned to its own GPU."""
+    from distributed import get_worker
+
+    name = get_worker().name
+    k = int(name) if isinstance(name, (int, np.integer)) or str(name).isdigit() else abs(hash(name))
+    return devices[k % len(devices)]
+
+
+def run_designs(spec_dict: dict, values: np.ndarray, device: str | list[str] = "cpu") -> dict[str, np.ndarray]:
     """Simulate one batch of designs ([n, n_params] values) in one Simulator; returns metrics and status per design.
-    Designs whose parameters break the scene rules are not simulated (status -1, metrics NaN)."""
+    Designs whose parameters break the scene rules are not simulated (status -1, metrics NaN).  ``device`` may be a
+    list: the Dask worker's own entry is used (:func:`worker_device`)."""
     from .simulator import Simulator
 
+    if isinstance(device, (list, tuple)):
+        device = worker_device(list(device))
     spec = ScanSpec.from_dict(spec_dict)
     names = list(spec.parameters)
     base = spec._base
@@ -315,14 +328,28 @@ class ScanStore:
 
 
 def run_scan(spec: ScanSpec, store, batch: int | None = None, device: str | None = None, client=None,
-             progress: bool | Callable[[int, int], None] = False, stop_after_batches: int | None = None):
+             progress: bool | Callable[[int, int], None] = False, stop_after_batches: int | None = None,
+             devices: list[str] | None = None):
     """Run (or resume) a scan into ``store``; returns the xarray Dataset.  ``client``: a dask.distributed Client
-    (one batch per task); default: in-process.  ``stop_after_batches``: test hook, raise ScanInterrupted after k."""
+    (one batch per task); default: in-process.  ``devices``: one Dask worker per entry (e.g. ["cuda:0", "cuda:1"]),
+    each pinned to its device — on a LocalCluster started here unless ``client`` is given (then worker k uses
+    devices[k % len]).  ``stop_after_batches``: test hook, raise ScanInterrupted after k batches."""
     device = device or spec.device
+    own_cluster = None
+    if devices:
+        devices = [str(d) for d in devices]
+        if client is None:
+            from distributed import Client, LocalCluster
+
+            own_cluster = LocalCluster(n_workers=len(devices), threads_per_worker=1, processes=True,
+                                       dashboard_address=None)
+            client = Client(own_cluster)
+        device = devices
     names, values = spec.designs()
     n = len(values)
     if batch is None:
-        batch = spec.batch if spec.batch != "auto" else auto_batch(spec, n, device)
+        first = device[0] if isinstance(device, list) else device
+        batch = spec.batch if spec.batch != "auto" else auto_batch(spec, n, first)
     st = ScanStore(store)
     batch = st.create_or_open(spec, names, values, int(batch))
     done = st.done()
@@ -354,6 +381,9 @@ def run_scan(spec: ScanSpec, store, batch: int | None = None, device: str | None
         finally:
             for f in futs:
                 f.cancel()
+            if own_cluster is not None:
+                client.close()
+                own_cluster.close()
     if bar:
         bar(0, close=True)
     return st.open()
