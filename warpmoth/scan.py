@@ -206,12 +206,14 @@ def _metrics_from_result(res, spec: ScanSpec) -> dict[str, np.ndarray]:
     return {k: out[k] for k in spec.metrics}
 
 
-def worker_device(devices: list[str]) -> str:
+def worker_device(devices: list[str], dask_worker=None) -> str:
     """The device of the Dask worker running this task: devices[worker name % len(devices)] (LocalCluster names
     its workers 0, 1, ...), so each worker stays pinned to its own GPU."""
-    from distributed import get_worker
+    if dask_worker is None:
+        from distributed import get_worker
 
-    name = get_worker().name
+        dask_worker = get_worker()
+    name = dask_worker.name
     k = int(name) if isinstance(name, (int, np.integer)) or str(name).isdigit() else abs(hash(name))
     return devices[k % len(devices)]
 
