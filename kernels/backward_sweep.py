@@ -24,12 +24,13 @@ import types
 import warp as wp
 
 from .aerodynamics import aerodynamics
-from .spatial import spatial
+from .spatial import kernel_module, spatial
 
 
 @functools.lru_cache(maxsize=None)
 def backward_sweep(S):
     sp = spatial(S)
+    MOD = kernel_module(S)
     aero = aerodynamics(S)
     vec3, vec4, vec6, mat33, mat66 = sp.vec3, sp.vec4, sp.vec6, sp.mat33, sp.mat66
     zero = S(0.0)
@@ -40,7 +41,7 @@ def backward_sweep(S):
         """M eta_dot - ad*_eta(M eta) - F_bar: the source of (20) per unit length."""
         return M * etadot - sp.coad(eta, M * eta) - F
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module=MOD)
     def wing_internal_wrench(
         n_nodes: int, params_span: wp.array(dtype=S),
         etadot_joint: wp.array2d(dtype=vec6),

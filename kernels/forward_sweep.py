@@ -23,12 +23,13 @@ import warp as wp
 
 from . import layout as L
 from .aerodynamics import aerodynamics
-from .spatial import spatial
+from .spatial import kernel_module, spatial
 
 
 @functools.lru_cache(maxsize=None)
 def forward_sweep(S):
     sp = spatial(S)
+    MOD = kernel_module(S)
     aero = aerodynamics(S)
     vec3, vec4, vec6, mat33, mat66 = sp.vec3, sp.vec4, sp.vec6, sp.mat33, sp.mat66
     zero = S(0.0)
@@ -107,7 +108,7 @@ def forward_sweep(S):
         P = vec3(params[L.ROOT_X, b], mirror * params[L.ROOT_X + 1, b], params[L.ROOT_X + 2, b])
         return R, P
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module=MOD)
     def wing_forward_sweep(
         params: wp.array2d(dtype=S),
         n_nodes: int,

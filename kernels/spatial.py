@@ -18,6 +18,11 @@ import types
 import warp as wp
 
 
+def kernel_module(S):
+    """The one Warp module holding every warpmoth kernel of scalar type S (one compile per precision and device)."""
+    return wp.get_module(f"warpmoth_kernels_{S.__name__}")
+
+
 def scalar_types(S):
     """Vector/matrix types of scalar type S: vec3, vec4, vec6, mat33, mat66."""
     if S == wp.float64:

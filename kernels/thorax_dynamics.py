@@ -11,7 +11,7 @@ import warp as wp
 
 from . import layout as L
 from .forward_sweep import forward_sweep
-from .spatial import spatial
+from .spatial import kernel_module, spatial
 
 DIVERGENCE_TWIST = 1.0e6  # |eta_o| beyond this (m/s, rad/s) flags an instance as diverged
 DIVERGENCE_POSITION = 1.0e6  # |p_o| beyond this (m) flags an instance as diverged
@@ -20,6 +20,7 @@ DIVERGENCE_POSITION = 1.0e6  # |p_o| beyond this (m) flags an instance as diverg
 @functools.lru_cache(maxsize=None)
 def thorax_dynamics(S):
     sp = spatial(S)
+    MOD = kernel_module(S)
     fsw = forward_sweep(S)
     vec3, vec4, vec6, mat33, mat66 = sp.vec3, sp.vec4, sp.vec6, sp.mat33, sp.mat66
     zero = S(0.0)
@@ -58,7 +59,7 @@ def thorax_dynamics(S):
         """(p_dot, q_dot) = (R V, q (x) (0, Omega) / 2): kinematics of g_o from its body twist (eq 14)."""
         return sp.quat_to_rot(q) * sp.lin(eta), sp.quat_rate(q, sp.ang(eta))
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module=MOD)
     def rk4_stage(
         params: wp.array2d(dtype=S), mode: int,
         p0: wp.array(dtype=vec3), q0: wp.array(dtype=vec4), eta0: wp.array(dtype=vec6), t0: wp.array(dtype=S),
@@ -84,7 +85,7 @@ def thorax_dynamics(S):
         eta_n[b] = eta0[b] + ch * ed
         t_n[b] = t0[b] + ch
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module=MOD)
     def rk4_finish(
         params: wp.array2d(dtype=S), mode: int,
         p0: wp.array(dtype=vec3), q0: wp.array(dtype=vec4), eta0: wp.array(dtype=vec6), t0: wp.array(dtype=S),
@@ -138,7 +139,7 @@ def thorax_dynamics(S):
             step1[b] = step0[b]
             status1[b] = step0[b] + 1
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module=MOD)
     def observe(
         params: wp.array2d(dtype=S), mode: int,
         p_o: wp.array(dtype=vec3), q_o: wp.array(dtype=vec4), eta_o: wp.array(dtype=vec6),
@@ -188,7 +189,7 @@ def thorax_dynamics(S):
         c = first / mt
         com[b] = vec4(mt, c[0], c[1], c[2])
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module=MOD)
     def zero_momentum_twist(
         params: wp.array2d(dtype=S), p_o: wp.array(dtype=vec3), q_o: wp.array(dtype=vec4),
         M_plus: wp.array2d(dtype=mat66), H_thorax: wp.array2d(dtype=vec6), eta_o: wp.array(dtype=vec6),
