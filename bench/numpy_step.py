@@ -221,11 +221,15 @@ class NumpyMoth:
                 Ms, Mu = self.Ms[:, wi, i], self.Mu[:, wi, i]
                 GRt = np.swapaxes(GR, -1, -2)
                 Fbar = mv(Ms, np.concatenate([mv(GRt, g_j), np.zeros((B, 3))], -1))
-                Fbar = Fbar + self.aero(eta[:, None], self.c[:, i:i + 1], self.side[wi], mv(GRt, wind_j)[:, None])[:, 0]
+                w_l = mv(GRt, wind_j)
+                Fbar = Fbar + self.aero(eta[:, None], self.c[:, i:i + 1], self.side[wi], w_l[:, None])[:, 0]
+                Ma = Mu - Ms
+                eta_r = eta - np.concatenate([w_l, 0 * w_l], -1)
+                Fbar = Fbar + coad(eta_r, mv(Ma, eta_r)) - mv(Ma, np.concatenate([np.cross(eta[:, 3:], w_l), 0 * w_l], -1))
                 A = child_matrix(GR, Gp)
                 wt = self.wt[:, i][:, None]
                 Mj = Mj + wt[..., None] * (np.swapaxes(A, -1, -2) @ Mu @ A)
-                Fgyr = Fgyr + wt * wrench_to_parent(GR, Gp, mv(Mu, zeta) - coad(eta, mv(Mu, eta)))
+                Fgyr = Fgyr + wt * wrench_to_parent(GR, Gp, mv(Mu, zeta) - coad(eta, mv(Ms, eta)))
                 Fext = Fext + wt * wrench_to_parent(GR, Gp, Fbar)
             Aj = child_matrix(R_oj, P_oj)
             Mp = Mp + np.swapaxes(Aj, -1, -2) @ Mj @ Aj

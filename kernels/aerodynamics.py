@@ -13,10 +13,11 @@ the chord runs from P along e_c = side * a (side = -1 right wing, +1 left wing) 
   the pitch rate Omega_s about the span axis (pitch axis = leading edge, x0 = 0), acting as an extra normal velocity at
   3/4 chord; zero for zero pitch rate.
 - Both act at the aerodynamic centre and are carried to P with Ad* (eq 27): moment r_ac x f.
-- Added mass  F_add = -(M_add eta_dot - ad*_eta(M_add eta)) (Kirchhoff form of d(M_add eta)/dt in the moving frame) with
+- Added mass  F_add = -(M_add eta_r' - ad*_eta_r(M_add eta_r)) (Kirchhoff form of d(M_add eta)/dt in the moving frame,
+  eta_r = twist relative to the air, so a uniform wind and a uniform motion give the same force) with
   the 2-D flat-plate M_add = m22 b b^T + m66 e_s e_s^T, m22 = rho pi c^2 / 4 for the normal velocity of the mid-chord
   b.eta = V_n - side (c/2) Omega_s, m66 = rho pi c^4 / 128 about the mid-chord.  M_add is added to the section inertia
-  (the eta_dot part then sits in M_j of (24) and the solve (10) has no algebraic loop; the velocity part in F_gyr (26)).
+  (the eta_dot part then sits in M_j of (24) and the solve (10) has no algebraic loop; the velocity part in F-bar).
 """
 
 import functools
@@ -97,9 +98,18 @@ def aerodynamics(S):
         return Ma
 
     @wp.func
-    def added_mass_force(Ma: mat66, eta: vec6, etadot: vec6) -> vec6:
-        """F_add = -(M_add eta_dot - ad*_eta(M_add eta)) per unit span at P."""
-        return sp.coad(eta, Ma * eta) - Ma * etadot
+    def added_mass_velocity_force(Ma: mat66, eta: vec6, wind_local: vec3) -> vec6:
+        """Velocity part of F_add relative to the air: ad*_{eta_r}(M_add eta_r) - M_add (Omega x w, 0), with
+        eta_r = eta - (w, 0) the twist relative to the (uniform, steady) wind w in the section frame and
+        d(eta_r)/dt = eta_dot + (Omega x w, 0); the eta_dot part -M_add eta_dot is carried by the inertia."""
+        eta_r = eta - sp.join(wind_local, vec3(zero, zero, zero))
+        return sp.coad(eta_r, Ma * eta_r) - Ma * sp.join(wp.cross(sp.ang(eta), wind_local), vec3(zero, zero, zero))
+
+    @wp.func
+    def added_mass_force(Ma: mat66, etadot: vec6, f_vel: vec6) -> vec6:
+        """F_add = -(M_add d(eta_r)/dt - ad*_{eta_r}(M_add eta_r)) per unit span at P, from its velocity part."""
+        return f_vel - Ma * etadot
 
     return types.SimpleNamespace(section_wrench=section_wrench, added_mass=added_mass, added_mass_force=added_mass_force,
+                                 added_mass_velocity_force=added_mass_velocity_force,
                                  force_coefficients=force_coefficients)

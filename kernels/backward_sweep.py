@@ -37,9 +37,10 @@ def backward_sweep(S):
     half = S(0.5)
 
     @wp.func
-    def inertial_minus_external(M: mat66, eta: vec6, etadot: vec6, F: vec6) -> vec6:
-        """M eta_dot - ad*_eta(M eta) - F_bar: the source of (20) per unit length."""
-        return M * etadot - sp.coad(eta, M * eta) - F
+    def inertial_minus_external(M: mat66, Ma: mat66, eta: vec6, etadot: vec6, F: vec6) -> vec6:
+        """M eta_dot - ad*_eta(M_s eta) - F_bar: the source of (20) per unit length (M = M_s + M_add; the added mass's
+        velocity part is inside F_bar)."""
+        return M * etadot - sp.coad(eta, (M - Ma) * eta) - F
 
     @wp.kernel(module=MOD)
     def wing_internal_wrench(
@@ -47,7 +48,7 @@ def backward_sweep(S):
         etadot_joint: wp.array2d(dtype=vec6),
         node_R: wp.array3d(dtype=mat33), node_p: wp.array3d(dtype=vec3), node_eta: wp.array3d(dtype=vec6),
         node_zeta: wp.array3d(dtype=vec6), node_F: wp.array3d(dtype=vec6), node_M: wp.array3d(dtype=mat66),
-        node_Ma: wp.array3d(dtype=mat66), node_xidot: wp.array3d(dtype=vec3), wing_energy: wp.array2d(dtype=vec4),
+        node_Ma: wp.array3d(dtype=mat66), node_Fav: wp.array3d(dtype=vec6), node_xidot: wp.array3d(dtype=vec3), wing_energy: wp.array2d(dtype=vec4),
         Lam: wp.array3d(dtype=vec6), Lam_root: wp.array2d(dtype=vec6), add_root: wp.array2d(dtype=vec6),
         power_root: wp.array2d(dtype=vec4),
     ):
@@ -60,10 +61,11 @@ def backward_sweep(S):
         Rn = node_R[b, w, last]
         pn = node_p[b, w, last]
         ed = sp.twist_to_child(Rn, pn, edj) + node_zeta[b, w, last]
-        f_next = inertial_minus_external(node_M[b, w, last], node_eta[b, w, last], ed, node_F[b, w, last])
+        f_next = inertial_minus_external(node_M[b, w, last], node_Ma[b, w, last], node_eta[b, w, last], ed,
+                                         node_F[b, w, last])
         lam = vec6()
         Lam[b, w, last] = lam
-        fa = aero.added_mass_force(node_Ma[b, w, last], node_eta[b, w, last], ed)
+        fa = aero.added_mass_force(node_Ma[b, w, last], ed, node_Fav[b, w, last])
         h = half * dX
         F_add = h * sp.wrench_to_parent(Rn, pn, fa)
         p_add = h * wp.dot(fa, node_eta[b, w, last])
@@ -73,8 +75,8 @@ def backward_sweep(S):
             Ri = node_R[b, w, i]
             pi = node_p[b, w, i]
             ed = sp.twist_to_child(Ri, pi, edj) + node_zeta[b, w, i]
-            f_i = inertial_minus_external(node_M[b, w, i], node_eta[b, w, i], ed, node_F[b, w, i])
-            fa = aero.added_mass_force(node_Ma[b, w, i], node_eta[b, w, i], ed)
+            f_i = inertial_minus_external(node_M[b, w, i], node_Ma[b, w, i], node_eta[b, w, i], ed, node_F[b, w, i])
+            fa = aero.added_mass_force(node_Ma[b, w, i], ed, node_Fav[b, w, i])
             # pose of node i+1 in node i: T = g_i^-1 g_i+1
             Rt = wp.transpose(Ri)
             RT = Rt * Rn

@@ -141,6 +141,7 @@ def forward_sweep(S):
         node_F: wp.array3d(dtype=vec6),
         node_M: wp.array3d(dtype=mat66),
         node_Ma: wp.array3d(dtype=mat66),
+        node_Fav: wp.array3d(dtype=vec6),
         node_xidot: wp.array3d(dtype=vec3),
     ):
         """Eqs (1)-(4), (17)-(19), (24)-(26) for one wing; transports M_j and F_j-terms to the thorax for (11)-(12)."""
@@ -224,11 +225,13 @@ def forward_sweep(S):
             GRt = wp.transpose(GR)
             g_node = GRt * g_j
             Fgrav = sp.join((mu + sigma * c) * g_node, wp.cross(vec3(zero, zero, side * sigma * c * c * half), g_node))
-            fs, fr = aero.section_wrench(aero_terms, coef_model, rho, c, side, x_ac, c_rot, eta, GRt * wind_j)
-            Fbar = Fgrav + fs + fr
+            w_l = GRt * wind_j
+            fs, fr = aero.section_wrench(aero_terms, coef_model, rho, c, side, x_ac, c_rot, eta, w_l)
+            fav = aero.added_mass_velocity_force(Ma, eta, w_l)
+            Fbar = Fgrav + fs + fr + fav
             Mj = Mj + weight * sp.congruence_pose(GR, Gp, Mu)
             # F_gyr,j - F_ext,j accumulated together (26) - (25): one transport per node
-            Bsum = Bsum + weight * sp.wrench_to_parent(GR, Gp, Mu * zeta - sp.coad(eta, Mu * eta) - Fbar)
+            Bsum = Bsum + weight * sp.wrench_to_parent(GR, Gp, Mu * zeta - sp.coad(eta, Ms * eta) - Fbar)
             if store == 1:
                 h = Ms * eta  # structural momentum (the fluid's impulse is not counted)
                 Hj = Hj + weight * sp.wrench_to_parent(GR, Gp, h)
@@ -238,6 +241,7 @@ def forward_sweep(S):
                 p_stat = p_stat + weight * wp.dot(fs, eta)
                 p_rot = p_rot + weight * wp.dot(fr, eta)
                 node_Ma[b, w, i] = Ma
+                node_Fav[b, w, i] = fav
                 node_xidot[b, w, i] = vec3(
                     profile_value(kind_x, params[L.PROFILE, b], params[L.PROFILE + 1, b], x) * hx[1],
                     profile_value(kind_y, params[L.PROFILE + 2, b], params[L.PROFILE + 3, b], x) * hy[1],

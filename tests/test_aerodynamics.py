@@ -165,3 +165,20 @@ def test_mean_lift_converges(hawkmoth):
             assert np.all(orders > 3.0), (lifts, orders)
         else:  # observed: the differences stall near 1e-6 relative (no clean order), converged for practical purposes
             assert d.max() < 2e-6 * abs(lifts[-1]), (lifts, orders)
+
+
+def test_prescribed_motion_equals_wind_galilean_invariance(hawkmoth):
+    """A thorax carried at constant velocity U through still air (prescribed mode) feels the same aerodynamic forces
+    as a tethered thorax in a wind -U, and moves as x = U t; the holding wrench is reported."""
+    U = 1.3
+    moving = hawkmoth.with_overrides({"thorax.mode": "prescribed", "initial.zero_momentum": False,
+                                      "initial.twist": [U, 0, 0, 0, 0, 0], "environment.gravity": [0.0, 0.0, 0.0]})
+    windy = hawkmoth.with_overrides({"thorax.mode": "tethered", "environment.wind": [-U, 0.0, 0.0],
+                                     "environment.gravity": [0.0, 0.0, 0.0]})
+    a = warpmoth.Simulator(moving).run(periods=1, record_every=10)
+    b = warpmoth.Simulator(windy).run(periods=1, record_every=10)
+    np.testing.assert_allclose(a.position[:, 0, 0], U * a.time[:, 0], rtol=1e-12, atol=1e-15)
+    scale = np.abs(b.aero_force).max()
+    np.testing.assert_allclose(a.aero_force, b.aero_force, atol=1e-12 * scale)
+    np.testing.assert_allclose(a.tether_wrench, b.tether_wrench, atol=1e-12 * np.abs(b.tether_wrench).max())
+    assert np.abs(b.tether_wrench).max() > 1e-3

@@ -106,13 +106,14 @@ class _Sweep:
         self.node_F = wp.zeros((B, 2, n), dtype=vec6, device=device)
         self.node_M = wp.zeros((B, 2, n), dtype=mat66, device=device)
         self.node_Ma = wp.zeros((B, 2, n), dtype=mat66, device=device)
+        self.node_Fav = wp.zeros((B, 2, n), dtype=vec6, device=device)
         self.node_xidot = wp.zeros((B, 2, n), dtype=vec3, device=device)
         self.store = 1 if store else 0
 
     def outputs(self):
         return [self.M_plus, self.F_plus, self.M_root, self.B_root, self.zeta_root, self.H_thorax, self.C_thorax,
                 self.aero_root, self.wing_energy, self.node_R, self.node_p, self.node_eta, self.node_zeta, self.node_F,
-                self.node_M, self.node_Ma, self.node_xidot]
+                self.node_M, self.node_Ma, self.node_Fav, self.node_xidot]
 
 
 @dataclass
@@ -393,7 +394,7 @@ class Simulator:
         if internal_wrench:
             wp.launch(self.k_bwd.wing_internal_wrench, dim=(B, 2), device=dev,
                       inputs=[m.nodes, self.span, o["etadot_joint"], sw.node_R, sw.node_p, sw.node_eta, sw.node_zeta,
-                              sw.node_F, sw.node_M, sw.node_Ma, sw.node_xidot, sw.wing_energy],
+                              sw.node_F, sw.node_M, sw.node_Ma, sw.node_Fav, sw.node_xidot, sw.wing_energy],
                       outputs=[self._lam, self._lam_root, self._add_root, self._power_root])
             out["internal_wrench"] = self._lam.numpy().copy()
             out["internal_wrench_root"] = self._lam_root.numpy().copy()
