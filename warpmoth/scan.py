@@ -188,22 +188,18 @@ class ScanSpec:
         return names, lo + u * (hi - lo)
 
 
-def _metrics_from_result(res, spec: ScanSpec) -> dict[str, np.ndarray]:
-    a = res.aero_summary()
-    lift = np.asarray(a["mean_lift_N"])
-    mech = np.asarray(a["mean_mechanical_power_W"])
-    horiz = np.linalg.norm(np.asarray(a["mean_horizontal_force_N"]), axis=-1)
-    q0, q1 = res.quaternion[0], res.quaternion[-1]
-    att = np.degrees(2 * np.arccos(np.clip(np.abs((q0 * q1).sum(-1)), 0, 1)))
+def _metrics(m: dict, spec: ScanSpec) -> dict[str, np.ndarray]:
+    """The spec's metrics from Simulator.run_metrics output."""
+    lift, mech = m["mean_lift_N"], m["mean_mechanical_power_W"]
     out = {
-        "mean_lift_N": lift, "lift_to_weight": np.asarray(a["lift_to_weight"]), "mean_horizontal_force_N": horiz,
-        "mean_aerodynamic_power_W": np.asarray(a["mean_aerodynamic_power_W"]), "mean_mechanical_power_W": mech,
+        "mean_lift_N": lift, "lift_to_weight": lift / np.where(m["weight_N"] > 0, m["weight_N"], np.nan),
+        "mean_horizontal_force_N": np.linalg.norm(m["mean_horizontal_force_N"], axis=-1),
+        "mean_aerodynamic_power_W": m["mean_aerodynamic_power_W"], "mean_mechanical_power_W": mech,
         "lift_per_power_N_per_W": lift / np.where(mech != 0, mech, np.nan),
-        "peak_flapping_torque_Nm": np.abs(res.joint_torque).max(axis=(0, 2)),
-        "peak_torsion_torque_Nm": res.peak_internal_torque[:, 0],
-        "displacement_m": np.linalg.norm(res.position[-1] - res.position[0], axis=-1), "attitude_change_deg": att,
+        "peak_flapping_torque_Nm": m["peak_flapping_torque_Nm"], "peak_torsion_torque_Nm": m["peak_torsion_torque_Nm"],
+        "displacement_m": np.linalg.norm(m["displacement_m"], axis=-1), "attitude_change_deg": m["attitude_change_deg"],
     }
-    return {k: out[k] for k in spec.metrics}
+    return {k: np.asarray(out[k], dtype=np.float64) for k in spec.metrics}
 
 
 def worker_device(devices: list[str], dask_worker=None) -> str:
@@ -240,9 +236,9 @@ def run_designs(spec_dict: dict, values: np.ndarray, device: str | list[str] = "
     params = {k: np.where(valid, values[:, j], float(base[k])) for j, k in enumerate(names)}
     steps = base["numerics.steps_per_period"]
     rec = spec.record_every or max(1, steps // 50)
-    res = Simulator(base, batch=n, device=device, params=params).run(periods=spec.periods, record_every=rec)
-    out = {k: v.astype(np.float64) for k, v in _metrics_from_result(res, spec).items()}
-    status = res.status.astype(np.int64)
+    m = Simulator(base, batch=n, device=device, params=params).run_metrics(periods=spec.periods, record_every=rec)
+    out = _metrics(m, spec)
+    status = m["status"].astype(np.int64)
     status[~valid] = STATUS_INVALID
     bad = status != 0
     for k in out:

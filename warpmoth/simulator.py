@@ -19,6 +19,7 @@ import numpy as np
 import warp as wp
 
 from .kernels import backward_sweep, forward_sweep, scalar_types, thorax_dynamics
+from .kernels.metrics import N_ACC, metrics
 from .kernels import layout as L
 from .model import Model
 from .scene import Scene, SceneError, load_scene
@@ -275,6 +276,7 @@ class Simulator:
         self.k_fwd = forward_sweep(S)
         self.k_thx = thorax_dynamics(S)
         self.k_bwd = backward_sweep(S)
+        self.k_met = metrics(S)
         dev = self.device
         self.params = wp.array(self.model.params.astype(self.np_dtype), dtype=S, device=dev)
         self.span = wp.array(self.model.params[L.SPAN].astype(self.np_dtype), dtype=S, device=dev)
@@ -375,8 +377,8 @@ class Simulator:
         return state
 
     # ------------------------------------------------------------------ observation
-    def observe(self, state: State, internal_wrench: bool = False, prescribed_acceleration=None) -> dict[str, np.ndarray]:
-        """Forward sweep with node storage + eq (10), F_j, torques, momentum; optionally the Lambda field (20)."""
+    def _observe_device(self, state: State, internal_wrench: bool, prescribed_acceleration=None):
+        """Launches of an observation (no host copy): sweep with node storage, ``observe``, optionally the Lambda sweep."""
         m, B, dev = self.model, self.model.batch, self.device
         sw = self._obs_sweep
         self._launch_sweep(state, sw)
@@ -390,12 +392,18 @@ class Simulator:
                           sw.zeta_root, sw.H_thorax, sw.C_thorax, state.t, sw.wing_energy, o["prescribed"]],
                   outputs=[o["etadot_o"], o["tether"], o["F_joint"], o["etadot_joint"], o["joint"], o["momentum"],
                            o["com"], o["joint_R"], o["joint_P"], o["kinetic"]])
-        out = {k: v.numpy().copy() for k, v in o.items() if k != "prescribed"}
         if internal_wrench:
             wp.launch(self.k_bwd.wing_internal_wrench, dim=(B, 2), device=dev,
                       inputs=[m.nodes, self.span, o["etadot_joint"], sw.node_R, sw.node_p, sw.node_eta, sw.node_zeta,
                               sw.node_F, sw.node_M, sw.node_Ma, sw.node_Fav, sw.node_xidot, sw.wing_energy],
                       outputs=[self._lam, self._lam_root, self._add_root, self._power_root])
+
+    def observe(self, state: State, internal_wrench: bool = False, prescribed_acceleration=None) -> dict[str, np.ndarray]:
+        """Forward sweep with node storage + eq (10), F_j, torques, momentum; optionally the Lambda field (20)."""
+        self._observe_device(state, internal_wrench, prescribed_acceleration)
+        sw = self._obs_sweep
+        out = {k: v.numpy().copy() for k, v in self._obs.items() if k != "prescribed"}
+        if internal_wrench:
             out["internal_wrench"] = self._lam.numpy().copy()
             out["internal_wrench_root"] = self._lam_root.numpy().copy()
             out["added_mass_root"] = self._add_root.numpy().copy()
@@ -403,6 +411,52 @@ class Simulator:
         out["aero_root"] = sw.aero_root.numpy().copy()
         out["wing_energy"] = sw.wing_energy.numpy().copy()
         return out
+
+    def run_metrics(self, periods: float, record_every: int = 1, use_graph: bool = True) -> dict[str, np.ndarray]:
+        """Scan metrics per instance accumulated on the device at the records (no host copy per record): means over
+        the whole periods after the first (Simpson weights, as ``Result.period_mean``), maxima, displacement, status."""
+        nsteps, rec_steps = self._record_steps(periods, record_every)
+        w = period_weights_from_steps(rec_steps, self.model.steps_per_period)
+        B = self.model.batch
+        acc = wp.zeros((B, N_ACC), dtype=self.S, device=self.device)
+        a = State(B, self.device, self.S)
+        a.assign(self.initial_state())
+        first = a.numpy()
+        step = 0
+        sw = self._obs_sweep
+        o = self._obs
+        for k, target in enumerate(rec_steps):
+            self.advance(a, target - step, use_graph=use_graph)
+            step = target
+            self._observe_device(a, internal_wrench=True)
+            wp.launch(self.k_met.accumulate_metrics, dim=B, device=self.device,
+                      inputs=[self.model.nodes, self.S(float(w[k])), a.q, o["joint_R"], o["joint"], sw.aero_root,
+                              self._add_root, sw.wing_energy, self._power_root, self._lam], outputs=[acc])
+        A = acc.numpy().astype(np.float64)
+        last = a.numpy()
+        g = np.linalg.norm(self.model.value("environment.gravity"), axis=-1)
+        lift = A[:, 1] / A[:, 0]
+        q0, q1 = first["q"], last["q"]
+        return {"mean_lift_N": lift, "weight_N": self.model.total_mass * g,
+                "mean_horizontal_force_N": np.stack([A[:, 2], A[:, 3]], -1) / A[:, :1],
+                "mean_aerodynamic_power_W": -A[:, 4] / A[:, 0], "mean_mechanical_power_W": A[:, 5] / A[:, 0],
+                "peak_flapping_torque_Nm": A[:, 6], "peak_torsion_torque_Nm": A[:, 7],
+                "displacement_m": last["p"] - first["p"],
+                "attitude_change_deg": np.degrees(2 * np.arccos(np.clip(np.abs((q0 * q1).sum(-1)), 0, 1))),
+                "status": last["status"]}
+
+    def _record_steps(self, periods, record_every):
+        if not (isinstance(periods, (int, float)) and math.isfinite(periods) and periods > 0):
+            raise SceneError(f"periods = {periods!r}: must be a number > 0")
+        if not isinstance(record_every, int) or record_every < 1:
+            raise SceneError(f"record_every = {record_every!r}: must be an integer >= 1")
+        nsteps = int(round(periods * self.model.steps_per_period))
+        if nsteps < 1:
+            raise SceneError(f"periods = {periods}: fewer than one time step")
+        rec_steps = list(range(0, nsteps + 1, record_every))
+        if rec_steps[-1] != nsteps:
+            rec_steps.append(nsteps)
+        return nsteps, rec_steps
 
     def node_kinematics(self, state: State, prescribed_acceleration=None) -> dict[str, np.ndarray]:
         """World poses, body twists and accelerations of every node [B, 2, N] (eqs 17-19) at the state's time."""
@@ -447,16 +501,7 @@ class Simulator:
         """Integrate ``periods`` flapping periods (periods * steps_per_period steps) and record every ``record_every``
         steps.  ``snapshots``: record indices (or a count, spread evenly) at which the Lambda field is stored.
         ``record_nodes``: instance indices whose node poses and Lambda are kept at every record (USD export)."""
-        if not (isinstance(periods, (int, float)) and math.isfinite(periods) and periods > 0):
-            raise SceneError(f"periods = {periods!r}: must be a number > 0")
-        if not isinstance(record_every, int) or record_every < 1:
-            raise SceneError(f"record_every = {record_every!r}: must be an integer >= 1")
-        nsteps = int(round(periods * self.model.steps_per_period))
-        if nsteps < 1:
-            raise SceneError(f"periods = {periods}: fewer than one time step")
-        rec_steps = list(range(0, nsteps + 1, record_every))
-        if rec_steps[-1] != nsteps:
-            rec_steps.append(nsteps)
+        nsteps, rec_steps = self._record_steps(periods, record_every)
         T = len(rec_steps)
         if snapshots is None:
             snap = set()
@@ -538,6 +583,27 @@ class Simulator:
                                       self.model.node_positions())[record_nodes]
             res.leading_edge_radius = P[L.LE_RADIUS][record_nodes]
         return res
+
+
+def period_weights_from_steps(rec_steps: list[int], steps_per_period: int) -> np.ndarray:
+    """Quadrature weights of the records for the mean over the whole periods after the first (as Result.period_weights,
+    from the integer step numbers): composite Simpson, trapezoid for an odd number of intervals."""
+    steps = np.asarray(rec_steps)
+    n = steps[-1] // steps_per_period
+    start = steps_per_period if n >= 2 else 0
+    idx = np.nonzero((steps >= start) & (steps <= n * steps_per_period))[0]
+    w = np.zeros(len(steps))
+    m = len(idx) - 1
+    if m < 1:
+        w[idx] = 1.0
+        return w
+    ww = np.ones(m + 1)
+    if m % 2 == 0:
+        ww[1:-1:2], ww[2:-1:2] = 4.0, 2.0
+    else:
+        ww[0] = ww[-1] = 0.5
+    w[idx] = ww
+    return w
 
 
 def _progress(progress, total):

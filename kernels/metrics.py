@@ -1,0 +1,60 @@
+"""Device-side accumulation of scan metrics at the recorded steps (no host copy per record).
+
+One thread per instance: adds w_k x_k for the period means (lift, horizontal force, aerodynamic and mechanical
+power; w_k = the quadrature weight of record k) and keeps running maxima of |tau_j| and |Lambda_s|.
+Diagnostics only (accumulates in place; not part of the differentiable step).
+"""
+
+import functools
+import types
+
+import warp as wp
+
+from .spatial import kernel_module, spatial
+
+N_ACC = 9  # sum w, lift, F_x, F_y, P_air_to_wing, P_mech, max |tau|, max |Lambda_s|, (spare)
+
+
+@functools.lru_cache(maxsize=None)
+def metrics(S):
+    sp = spatial(S)
+    MOD = kernel_module(S)
+    vec3, vec4, vec6, mat33 = sp.vec3, sp.vec4, sp.vec6, sp.mat33
+    zero = S(0.0)
+
+    @wp.kernel(module=MOD)
+    def accumulate_metrics(
+        n_nodes: int, weight: S,
+        q_o: wp.array(dtype=vec4), joint_R: wp.array2d(dtype=mat33), joint: wp.array2d(dtype=vec4),
+        aero_root: wp.array3d(dtype=vec6), add_root: wp.array2d(dtype=vec6), wing_energy: wp.array2d(dtype=vec4),
+        power_root: wp.array2d(dtype=vec4), Lam: wp.array3d(dtype=vec6), acc: wp.array2d(dtype=S),
+    ):
+        """acc[b] += w (1, lift, F_x, F_y, P_aero, P_mech); acc[b, 6..7] = max(|tau_j|, |Lambda_s|)."""
+        b = wp.tid()
+        R_o = sp.quat_to_rot(q_o[b])
+        F = vec3(zero, zero, zero)
+        p_air = zero
+        p_mech = zero
+        tau = zero
+        lam = zero
+        for w in range(2):
+            f_j = sp.lin(aero_root[b, w, 0]) + sp.lin(aero_root[b, w, 1]) + sp.lin(add_root[b, w])
+            F = F + R_o * (joint_R[b, w] * f_j)
+            we = wing_energy[b, w]
+            pr = power_root[b, w]
+            jt = joint[b, w]
+            p_air = p_air + we[1] + we[2] + pr[0]
+            p_mech = p_mech + jt[3] * jt[1] + pr[1] + pr[2]
+            tau = wp.max(tau, wp.abs(jt[3]))
+            for i in range(n_nodes):
+                lam = wp.max(lam, wp.abs(Lam[b, w, i][3]))
+        acc[b, 0] = acc[b, 0] + weight
+        acc[b, 1] = acc[b, 1] + weight * F[2]
+        acc[b, 2] = acc[b, 2] + weight * F[0]
+        acc[b, 3] = acc[b, 3] + weight * F[1]
+        acc[b, 4] = acc[b, 4] + weight * p_air
+        acc[b, 5] = acc[b, 5] + weight * p_mech
+        acc[b, 6] = wp.max(acc[b, 6], tau)
+        acc[b, 7] = wp.max(acc[b, 7], lam)
+
+    return types.SimpleNamespace(accumulate_metrics=accumulate_metrics)
