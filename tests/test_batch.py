@@ -48,3 +48,30 @@ def test_blow_up_detected_mid_run(hawkmoth):
     st.eta.assign(eta)
     res = sim.run(periods=0.5, record_every=10, initial=st)
     assert res.status[0] > 0 and res.status[1] == 0
+
+
+def test_interrupted_run_resumes_from_checkpoint(hawkmoth, tmp_path):
+    """A run stopped after k records (test hook) and started again with the same checkpoint equals an uninterrupted
+    run exactly; a checkpoint of another run is refused."""
+    from warpmoth.simulator import RunInterrupted
+
+    params = {"kinematics.flap.amplitude_deg": np.array([50.0, 65.0])}
+    ref = warpmoth.Simulator(hawkmoth, batch=2, params=params).run(periods=1, record_every=10, snapshots=3)
+    ck = tmp_path / "ck.npz"
+    sim = warpmoth.Simulator(hawkmoth, batch=2, params=params)
+    try:
+        sim.run(periods=1, record_every=10, snapshots=3, checkpoint=ck, checkpoint_every=4, _stop_after_records=9)
+    except RunInterrupted:
+        pass
+    assert ck.exists()
+    other = warpmoth.Simulator(hawkmoth, batch=2, params={"kinematics.flap.amplitude_deg": np.array([50.0, 66.0])})
+    import pytest
+
+    with pytest.raises(warpmoth.SceneError, match="different run"):
+        other.run(periods=1, record_every=10, snapshots=3, checkpoint=ck)
+    sim2 = warpmoth.Simulator(hawkmoth, batch=2, params=params)
+    res = sim2.run(periods=1, record_every=10, snapshots=3, checkpoint=ck)
+    assert sim2.resumed_from_step == 80 and not ck.exists()
+    for name, v in ref.arrays().items():
+        np.testing.assert_array_equal(res.arrays()[name], v, err_msg=name)
+    np.testing.assert_array_equal(res.peak_internal_torque, ref.peak_internal_torque)

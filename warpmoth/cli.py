@@ -67,15 +67,17 @@ if click is not None:
                 raise SceneError(f"--fps = {fps}: must be >= 0")
             if fps > 0:
                 record_every = max(1, int(round(1.0 / (fps * float(sim.model.dt[nodes[0]])))))
+        outdir = Path(out)
+        outdir.mkdir(parents=True, exist_ok=True)
         res = sim.run(periods=periods, record_every=record_every, snapshots=snapshots or None, progress=not quiet,
-                      record_nodes=nodes)
+                      record_nodes=nodes, checkpoint=outdir / "checkpoint.npz")
+        if getattr(sim, "resumed_from_step", None):
+            click.echo(f"resumed from the checkpoint at step {sim.resumed_from_step}")
         if usd:
             from .usd import export_usd
 
             export_usd(res, usd, fps=fps or None)
             click.echo(f"wrote {usd} ({len(nodes)} instances, {res.time.shape[0]} frames)")
-        outdir = Path(out)
-        outdir.mkdir(parents=True, exist_ok=True)
         res.save_npz(outdir / "trajectory.npz")
         summary = {"scene": sc.name, "source": sc.source, "device": device, "batch": batch, "periods": periods,
                    "precision": sc["numerics.precision"], "nodes": sc["numerics.nodes"],

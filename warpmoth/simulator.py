@@ -9,8 +9,11 @@ Observation (on recorded steps only) re-runs the sweep at the current state with
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 import os
+from pathlib import Path
 import time as _time
 from dataclasses import dataclass, field
 from typing import Any, Callable
@@ -25,6 +28,11 @@ from .model import Model
 from .scene import Scene, SceneError, load_scene
 
 _initialised = False
+
+
+class RunInterrupted(RuntimeError):
+    """Raised by the test hook ``_stop_after_records`` of Simulator.run (simulates a killed run)."""
+
 if not os.environ.get("WARPMOTH_VERBOSE"):
     wp.config.log_level = wp.LOG_WARNING  # no per-module load lines; WARPMOTH_VERBOSE=1 shows them
 
@@ -472,6 +480,23 @@ class Simulator:
         acc = np.concatenate([Vn, Wn], axis=-1) + sw.node_zeta.numpy()
         return {"R": R_w, "p": p_w, "eta": sw.node_eta.numpy().copy(), "etadot": acc, "x": self.model.node_positions()}
 
+    def _run_key(self, periods, record_every, snap, record_nodes, initial) -> str:
+        """Fingerprint of a run's arguments, for checkpoints."""
+        h = hashlib.sha256(json.dumps([self.scene.values, self.model.batch, periods, record_every, snap, record_nodes,
+                                       initial is not None], sort_keys=True, default=str).encode())
+        for k in sorted(self.model.overrides):
+            h.update(k.encode())
+            h.update(np.ascontiguousarray(self.model.overrides[k]).tobytes())
+        return h.hexdigest()
+
+    @staticmethod
+    def _save_checkpoint(path: Path, key: str, a: State, step: int, next_record: int, peak_lam, lists: dict):
+        arrays = {f"state_{k}": v for k, v in a.numpy().items()}
+        arrays.update({name: np.stack(lst) for name, lst in lists.items() if lst})
+        tmp = path.with_name(path.name + ".tmp.npz")
+        np.savez(tmp, key=np.array(key), step=step, next_record=next_record, peak_lam=peak_lam, **arrays)
+        os.replace(tmp, path)
+
     @staticmethod
     def _aero_world(st: dict, o: dict):
         """Aerodynamic force [B,2,3(stat,rot,add),3] (world axes) and moment about the thorax centre (world axes)."""
@@ -497,10 +522,14 @@ class Simulator:
     # ------------------------------------------------------------------ run
     def run(self, periods: float = 5, record_every: int = 1, snapshots: int | list[int] | None = None,
             progress: bool | Callable[[int, int], None] = False, initial: State | None = None,
-            record_nodes: list[int] | None = None, use_graph: bool = True) -> Result:
+            record_nodes: list[int] | None = None, use_graph: bool = True, checkpoint=None,
+            checkpoint_every: int = 100, _stop_after_records: int | None = None) -> Result:
         """Integrate ``periods`` flapping periods (periods * steps_per_period steps) and record every ``record_every``
         steps.  ``snapshots``: record indices (or a count, spread evenly) at which the Lambda field is stored.
-        ``record_nodes``: instance indices whose node poses and Lambda are kept at every record (USD export)."""
+        ``record_nodes``: instance indices whose node poses and Lambda are kept at every record (USD export).
+        ``checkpoint``: a .npz path; the state and the records so far are saved there every ``checkpoint_every``
+        records (atomically), and a run started with the same arguments and an existing checkpoint resumes from it
+        (the result equals an uninterrupted run's); the file is removed when the run completes."""
         nsteps, rec_steps = self._record_steps(periods, record_every)
         T = len(rec_steps)
         if snapshots is None:
@@ -527,7 +556,26 @@ class Simulator:
         bar = _progress(progress, nsteps)
         t0 = _time.perf_counter()
         step = 0
+        start_ri = 0
+        ck = Path(checkpoint) if checkpoint is not None else None
+        key = self._run_key(periods, record_every, sorted(snap), record_nodes, initial)
+        lists = {**{f"rec_{k}": v for k, v in recs.items()}, "node_R": node_R, "node_p": node_p, "node_lam": node_lam,
+                 "snaps": snaps, "snap_t": snap_t}
+        if ck is not None and ck.exists():
+            d = np.load(ck, allow_pickle=False)
+            if str(d["key"]) != key:
+                raise SceneError(f"checkpoint '{ck}' belongs to a different run (scene, batch, parameters, periods or "
+                                 "recording differ): remove it or use another output folder")
+            for f in ("p", "q", "eta", "t", "step", "status"):
+                getattr(a, f).assign(d[f"state_{f}"])
+            step, start_ri, peak_lam = int(d["step"]), int(d["next_record"]), d["peak_lam"].copy()
+            for name, lst in lists.items():
+                if name in d:
+                    lst.extend(list(d[name]))
+            self.resumed_from_step = step
         for ri, target in enumerate(rec_steps):
+            if ri < start_ri:
+                continue
             while step < target:
                 k = min(target - step, 50)
                 self.advance(a, k, use_graph=use_graph)
@@ -555,6 +603,14 @@ class Simulator:
             if ri in snap:
                 snaps.append(o["internal_wrench"])
                 snap_t.append(st["t"])
+            if ck is not None and (ri + 1) % checkpoint_every == 0 and ri + 1 < T:
+                self._save_checkpoint(ck, key, a, step, ri + 1, peak_lam, lists)
+            if _stop_after_records is not None and ri + 1 >= _stop_after_records:
+                if ck is not None:
+                    self._save_checkpoint(ck, key, a, step, ri + 1, peak_lam, lists)
+                raise RunInterrupted(f"stopped after {ri + 1} records (test hook)")
+        if ck is not None:
+            ck.unlink(missing_ok=True)
         wall = _time.perf_counter() - t0
         status = a.status.numpy()
         J = np.stack(recs["joint"])
