@@ -155,6 +155,8 @@ class Result:
     frequency: np.ndarray | None = None  # [B]
     peak_internal_torque: np.ndarray | None = None  # [B, 3] max |angular part of Lambda| (s, n, a) over records, span, wings
     gravity: np.ndarray | None = None  # [B, 3]
+    record_steps: np.ndarray | None = None  # [T] step number of each record
+    steps_per_period: int | None = None
     params: dict[str, np.ndarray] = field(default_factory=dict)
     snapshot_time: np.ndarray | None = None
     internal_wrench: np.ndarray | None = None  # [S, B, 2, N, 6] Lambda at the nodes (node frames)
@@ -176,7 +178,7 @@ class Result:
         out = {k: getattr(self, k) for k in ("time", "position", "quaternion", "twist", "acceleration", "joint_angle",
                                              "joint_rate", "joint_torque", "reaction_wrench", "tether_wrench",
                                              "momentum", "com", "total_mass", "status", "aero_force", "aero_moment",
-                                             "aero_power", "joint_power", "kinetic_energy")}
+                                             "aero_power", "joint_power", "kinetic_energy", "record_steps")}
         if self.internal_wrench is not None:
             out.update(snapshot_time=self.snapshot_time, internal_wrench=self.internal_wrench, node_x=self.node_x)
         for k, v in self.params.items():
@@ -190,25 +192,8 @@ class Result:
         """[T, B] quadrature weights of the mean over the whole flapping periods after the first, [1/f, n/f]
         (all whole periods if n < 2): composite Simpson on the uniform records (trapezoid for an odd count of
         intervals), so the mean is exact to the records' accuracy for smooth, also non-periodic, signals."""
-        f = self.frequency
-        n = np.floor(self.time[-1] * f + 1e-9)
-        start = np.where(n >= 2, 1.0, 0.0) / f
-        end = n / f
-        W = np.zeros(self.time.shape)
-        for b in range(self.time.shape[1]):
-            eps = 1e-9 / f[b]
-            idx = np.nonzero((self.time[:, b] >= start[b] - eps) & (self.time[:, b] <= end[b] + eps))[0]
-            m = len(idx) - 1
-            if m < 1:
-                W[idx, b] = 1.0
-                continue
-            w = np.ones(m + 1)
-            if m % 2 == 0:
-                w[1:-1:2], w[2:-1:2] = 4.0, 2.0
-            else:
-                w[0] = w[-1] = 0.5
-            W[idx, b] = w
-        return W
+        w = period_weights_from_steps(list(self.record_steps), self.steps_per_period)
+        return np.broadcast_to(w[:, None], self.time.shape)
 
     def period_mean(self, x: np.ndarray) -> np.ndarray:
         """Mean over the whole periods after the first (:meth:`period_weights`) of a [T, B, ...] array."""
@@ -624,6 +609,7 @@ class Simulator:
             aero_power=np.stack(recs["aero_power"]), joint_power=np.stack(recs["joint_power"]),
             kinetic_energy=np.stack(recs["kinetic"]), frequency=self.model.frequency.copy(),
             gravity=self.model.value("environment.gravity"), peak_internal_torque=peak_lam,
+            record_steps=np.array(rec_steps), steps_per_period=self.model.steps_per_period,
             total_mass=com[0, :, 0], status=status, scene=self.scene,
             params={k: np.asarray(v) for k, v in self.model.overrides.items()},
             snapshot_time=np.stack(snap_t) if snaps else None,
