@@ -12,7 +12,7 @@ import warp as wp
 
 from .spatial import kernel_module, spatial
 
-N_ACC = 9  # sum w, lift, F_x, F_y, P_air_to_wing, P_mech, max |tau|, max |Lambda_s|, (spare)
+N_ACC = 10  # sum w, lift, F_x, F_y, P_air_to_wing, P_mech, max |tau|, max |Lambda_s|, max |Lambda_n|, max |Lambda_a|
 
 
 @functools.lru_cache(maxsize=None)
@@ -29,7 +29,7 @@ def metrics(S):
         aero_root: wp.array3d(dtype=vec6), add_root: wp.array2d(dtype=vec6), wing_energy: wp.array2d(dtype=vec4),
         power_root: wp.array2d(dtype=vec4), Lam: wp.array3d(dtype=vec6), acc: wp.array2d(dtype=S),
     ):
-        """acc[b] += w (1, lift, F_x, F_y, P_aero, P_mech); acc[b, 6..7] = max(|tau_j|, |Lambda_s|)."""
+        """acc[b] += w (1, lift, F_x, F_y, P_aero, P_mech); acc[b, 6..9] = running max of |tau_j|, |Lambda_s, n, a|."""
         b = wp.tid()
         R_o = sp.quat_to_rot(q_o[b])
         F = vec3(zero, zero, zero)
@@ -37,6 +37,8 @@ def metrics(S):
         p_mech = zero
         tau = zero
         lam = zero
+        lam_n = zero
+        lam_a = zero
         for w in range(2):
             f_j = sp.lin(aero_root[b, w, 0]) + sp.lin(aero_root[b, w, 1]) + sp.lin(add_root[b, w])
             F = F + R_o * (joint_R[b, w] * f_j)
@@ -47,7 +49,10 @@ def metrics(S):
             p_mech = p_mech + jt[3] * jt[1] + pr[1] + pr[2]
             tau = wp.max(tau, wp.abs(jt[3]))
             for i in range(n_nodes):
-                lam = wp.max(lam, wp.abs(Lam[b, w, i][3]))
+                L6 = Lam[b, w, i]
+                lam = wp.max(lam, wp.abs(L6[3]))
+                lam_n = wp.max(lam_n, wp.abs(L6[4]))
+                lam_a = wp.max(lam_a, wp.abs(L6[5]))
         acc[b, 0] = acc[b, 0] + weight
         acc[b, 1] = acc[b, 1] + weight * F[2]
         acc[b, 2] = acc[b, 2] + weight * F[0]
@@ -56,5 +61,7 @@ def metrics(S):
         acc[b, 5] = acc[b, 5] + weight * p_mech
         acc[b, 6] = wp.max(acc[b, 6], tau)
         acc[b, 7] = wp.max(acc[b, 7], lam)
+        acc[b, 8] = wp.max(acc[b, 8], lam_n)
+        acc[b, 9] = wp.max(acc[b, 9], lam_a)
 
     return types.SimpleNamespace(accumulate_metrics=accumulate_metrics)

@@ -75,3 +75,12 @@ def test_interrupted_run_resumes_from_checkpoint(hawkmoth, tmp_path):
     for name, v in ref.arrays().items():
         np.testing.assert_array_equal(res.arrays()[name], v, err_msg=name)
     np.testing.assert_array_equal(res.peak_internal_torque, ref.peak_internal_torque)
+
+
+def test_device_peak_torques_equal_host_maxima(hawkmoth):
+    """The running maxima kept on the device equal the maxima of the full recorded Lambda fields."""
+    sim = warpmoth.Simulator(hawkmoth, batch=2, params={"kinematics.torsion.alpha1": np.array([10.0, 25.0])})
+    r = sim.run(periods=1, record_every=20, snapshots=list(range(11)))
+    host = np.abs(r.internal_wrench[..., 3:]).max(axis=(0, 2, 3))  # [B, 3]
+    np.testing.assert_array_equal(r.peak_internal_torque, host)
+    np.testing.assert_array_equal(np.abs(r.joint_torque).max(axis=(0, 2)) > 0, True)

@@ -391,13 +391,16 @@ class Simulator:
                               sw.node_F, sw.node_M, sw.node_Ma, sw.node_Fav, sw.node_xidot, sw.wing_energy],
                       outputs=[self._lam, self._lam_root, self._add_root, self._power_root])
 
-    def observe(self, state: State, internal_wrench: bool = False, prescribed_acceleration=None) -> dict[str, np.ndarray]:
-        """Forward sweep with node storage + eq (10), F_j, torques, momentum; optionally the Lambda field (20)."""
+    def observe(self, state: State, internal_wrench: bool = False, prescribed_acceleration=None,
+                copy_field: bool = True) -> dict[str, np.ndarray]:
+        """Forward sweep with node storage + eq (10), F_j, torques, momentum; optionally the Lambda field (20)
+        (``copy_field=False``: run the backward sweep but do not copy the [B, 2, N, 6] field to the host)."""
         self._observe_device(state, internal_wrench, prescribed_acceleration)
         sw = self._obs_sweep
         out = {k: v.numpy().copy() for k, v in self._obs.items() if k != "prescribed"}
         if internal_wrench:
-            out["internal_wrench"] = self._lam.numpy().copy()
+            if copy_field:
+                out["internal_wrench"] = self._lam.numpy().copy()
             out["internal_wrench_root"] = self._lam_root.numpy().copy()
             out["added_mass_root"] = self._add_root.numpy().copy()
             out["power_root"] = self._power_root.numpy().copy()
@@ -532,6 +535,7 @@ class Simulator:
                 raise SceneError(f"record_nodes = {record_nodes}: instance indices must be in [0, {B - 1}]")
         node_R, node_p, node_lam = [], [], []
         peak_lam = np.zeros((B, 3))
+        acc = wp.zeros((B, N_ACC), dtype=self.S, device=self.device)  # device-side running maxima
         a = State(B, self.device, self.S)
         a.assign(initial if initial is not None else self.initial_state())
         recs: dict[str, list] = {k: [] for k in ("time", "position", "quaternion", "twist", "acceleration", "joint",
@@ -567,8 +571,11 @@ class Simulator:
                 step += k
                 if bar is not None:
                     bar(step, nsteps)
-            o = self.observe(a, internal_wrench=True)
-            peak_lam = np.maximum(peak_lam, np.abs(o["internal_wrench"][..., 3:]).max(axis=(1, 2)))
+            o = self.observe(a, internal_wrench=True, copy_field=(ri in snap) or record_nodes is not None)
+            wp.launch(self.k_met.accumulate_metrics, dim=B, device=self.device,
+                      inputs=[self.model.nodes, self.S(0.0), a.q, self._obs["joint_R"], self._obs["joint"],
+                              self._obs_sweep.aero_root, self._add_root, self._obs_sweep.wing_energy, self._power_root,
+                              self._lam], outputs=[acc])
             if record_nodes is not None:
                 nk = self._node_world(a, o)
                 node_R.append(nk[0][record_nodes]), node_p.append(nk[1][record_nodes])
@@ -589,13 +596,14 @@ class Simulator:
                 snaps.append(o["internal_wrench"])
                 snap_t.append(st["t"])
             if ck is not None and (ri + 1) % checkpoint_every == 0 and ri + 1 < T:
-                self._save_checkpoint(ck, key, a, step, ri + 1, peak_lam, lists)
+                self._save_checkpoint(ck, key, a, step, ri + 1, np.maximum(peak_lam, acc.numpy()[:, 7:10]), lists)
             if _stop_after_records is not None and ri + 1 >= _stop_after_records:
                 if ck is not None:
-                    self._save_checkpoint(ck, key, a, step, ri + 1, peak_lam, lists)
+                    self._save_checkpoint(ck, key, a, step, ri + 1, np.maximum(peak_lam, acc.numpy()[:, 7:10]), lists)
                 raise RunInterrupted(f"stopped after {ri + 1} records (test hook)")
         if ck is not None:
             ck.unlink(missing_ok=True)
+        peak_lam = np.maximum(peak_lam, acc.numpy()[:, 7:10].astype(np.float64))
         wall = _time.perf_counter() - t0
         status = a.status.numpy()
         J = np.stack(recs["joint"])
