@@ -69,6 +69,30 @@ def spatial(S):
         return mat33(c, -s, zero, s, c, zero, zero, zero, one)
 
     @wp.func
+    def se3_exp(xi: vec6):
+        """exp of the strain step xi^ in SE(3) (closed form, eq 17 over a segment of constant xi): returns (R, p) with
+        R = I + (sin t / t) W + ((1 - cos t) / t^2) W^2 and p = (I + ((1 - cos t) / t^2) W + ((t - sin t) / t^3) W^2) V,
+        W = Omega^, t = |Omega| (Taylor series below t = 1e-3)."""
+        V = lin(xi)
+        W = hat(ang(xi))
+        W2 = W * W
+        t = wp.length(ang(xi))
+        a = one
+        b = S(0.5)
+        c = one / S(6.0)
+        if t > S(1.0e-3):
+            a = wp.sin(t) / t
+            b = (one - wp.cos(t)) / (t * t)
+            c = (t - wp.sin(t)) / (t * t * t)
+        else:
+            t2 = t * t
+            a = one - t2 / S(6.0)
+            b = S(0.5) - t2 / S(24.0)
+            c = one / S(6.0) - t2 / S(120.0)
+        I = mat33(one, zero, zero, zero, one, zero, zero, zero, one)
+        return I + a * W + b * W2, (I + b * W + c * W2) * V
+
+    @wp.func
     def unit_axis(axis: int) -> vec3:
         if axis == 0:
             return vec3(one, zero, zero)

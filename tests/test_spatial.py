@@ -139,3 +139,24 @@ def test_quaternion_and_spd_solve():
     out = wp.zeros(8, dtype=sp.vec6)
     wp.launch(_solve, 8, inputs=[wp.array(A, dtype=sp.mat66), wp.array(b, dtype=sp.vec6)], outputs=[out])
     np.testing.assert_allclose(out.numpy(), np.linalg.solve(A, b[..., None])[..., 0], rtol=1e-9, atol=1e-9)
+
+
+@wp.kernel
+def _exp(xi: wp.array(dtype=sp.vec6), R: wp.array(dtype=wp.mat33d), p: wp.array(dtype=wp.vec3d)):
+    i = wp.tid()
+    Ri, pi = sp.se3_exp(xi[i])
+    R[i] = Ri
+    p[i] = pi
+
+
+def test_se3_exp_matches_matrix_exponential():
+    rng = np.random.default_rng(4)
+    xi = rng.normal(size=(12, 6))
+    xi[:4, 3:] *= 1e-4  # small rotations: the Taylor branch
+    xi[4:6, 3:] = 0.0
+    R, p = wp.zeros(12, dtype=wp.mat33d), wp.zeros(12, dtype=wp.vec3d)
+    wp.launch(_exp, 12, inputs=[wp.array(xi, dtype=sp.vec6)], outputs=[R, p])
+    for i in range(12):
+        g = expm_twist(xi[i])
+        np.testing.assert_allclose(R.numpy()[i], g[:3, :3], atol=1e-13)
+        np.testing.assert_allclose(p.numpy()[i], g[:3, 3], atol=1e-13)
