@@ -33,9 +33,8 @@ from .spatial import spatial
 @functools.lru_cache(maxsize=None)
 def aerodynamics(S):
     sp = spatial(S)
-    vec3, vec6, mat33, mat66 = sp.vec3, sp.vec6, sp.mat33, sp.mat66
+    vec3, vec6, mat66 = sp.vec3, sp.vec6, sp.mat66
     zero = S(0.0)
-    one = S(1.0)
     half = S(0.5)
     vec2 = wp.types.vector(2, S)
     off_l = 7.20 * math.pi / 180.0

@@ -80,11 +80,15 @@ def forward_sweep(S):
         return cmax
 
     @wp.func
+    def section_mass(mu: S, sigma: S, c: S, side: S):
+        """Mass m and first moment ms (about P) per unit length of a cross-section: rod + membrane strip along side*a."""
+        return mu + sigma * c, vec3(zero, zero, side * sigma * c * c * half)
+
+    @wp.func
     def section_inertia(mu: S, rle: S, sigma: S, c: S, side: S) -> mat66:
         """Per-unit-length 6x6 inertia M(X) of a cross-section (eq 8): leading-edge rod + rigid membrane strip of
         chord c along side*a from the leading edge (areal density sigma)."""
-        m = mu + sigma * c
-        ms = vec3(zero, zero, side * sigma * c * c * half)
+        m, ms = section_mass(mu, sigma, c, side)
         r2 = rle * rle
         strip = sigma * c * c * c / S(3.0)
         I = mat33(mu * r2 * half + strip, zero, zero, zero, mu * r2 * S(0.25) + strip, zero, zero, zero, mu * r2 * S(0.25))
@@ -220,11 +224,12 @@ def forward_sweep(S):
             c = chord(chord_shape, cmax, span, x)
             Ms = section_inertia(mu, rle, sigma, c, side)
             Ma = aero.added_mass(aero_terms, rho, c, side)
-            Mu = Ms + Ma  # structural + added mass (its eta_dot part enters M_j, its velocity part F_gyr)
+            Mu = Ms + Ma  # structural + added mass (its eta_dot part enters M_j; its velocity part is in F-bar)
             # external wrench density: gravity (eq 25 integrand) + stationary and rotational aerodynamics (eq 27)
             GRt = wp.transpose(GR)
             g_node = GRt * g_j
-            Fgrav = sp.join((mu + sigma * c) * g_node, wp.cross(vec3(zero, zero, side * sigma * c * c * half), g_node))
+            m_u, ms_u = section_mass(mu, sigma, c, side)
+            Fgrav = sp.join(m_u * g_node, wp.cross(ms_u, g_node))  # = M_s (g, 0)
             w_l = GRt * wind_j
             fs, fr = aero.section_wrench(aero_terms, coef_model, rho, c, side, x_ac, c_rot, eta, w_l)
             fav = aero.added_mass_velocity_force(Ma, eta, w_l)
@@ -246,9 +251,8 @@ def forward_sweep(S):
                     profile_value(kind_x, params[L.PROFILE, b], params[L.PROFILE + 1, b], x) * hx[1],
                     profile_value(kind_y, params[L.PROFILE + 2, b], params[L.PROFILE + 3, b], x) * hy[1],
                     profile_value(kind_z, params[L.PROFILE + 4, b], params[L.PROFILE + 5, b], x) * hz[1])
-                m_u = mu + sigma * c
                 mass = mass + weight * m_u
-                first = first + weight * (m_u * Gp + GR * vec3(zero, zero, side * sigma * c * c * half))
+                first = first + weight * (m_u * Gp + GR * ms_u)
                 node_R[b, w, i] = GR
                 node_p[b, w, i] = Gp
                 node_eta[b, w, i] = eta

@@ -152,11 +152,6 @@ def spatial(S):
         return A
 
     @wp.func
-    def congruence(A: mat66, M: mat66) -> mat66:
-        """A^T M A: an inertia moved with the twist map A (eq 11, 24)."""
-        return wp.transpose(A) * (M * A)
-
-    @wp.func
     def congruence_pose(R: mat33, p: vec3, M: mat66) -> mat66:
         """Ad_{g^-1}^T M Ad_{g^-1} for symmetric M (eq 24), by 3x3 blocks: B_ij = R M_ij R^T, P = p^,
         [[B11, B12 - B11 P], [P B11 + B21, B22 + P B12 - B21 P - P B11 P]] (about half the work of two 6x6 products)."""

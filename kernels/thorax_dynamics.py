@@ -24,7 +24,6 @@ def thorax_dynamics(S):
     fsw = forward_sweep(S)
     vec3, vec4, vec6, mat33, mat66 = sp.vec3, sp.vec4, sp.vec6, sp.mat33, sp.mat66
     zero = S(0.0)
-    one = S(1.0)
 
     @wp.func
     def thorax_inertia(params: wp.array2d(dtype=S), b: int) -> mat66:

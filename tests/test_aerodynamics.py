@@ -1,7 +1,5 @@
 """Quasi-steady aerodynamics (sec. V): closed forms, symmetries, added mass, energy balance, convergence."""
 
-import math
-
 import numpy as np
 import pytest
 from helpers import set_state

@@ -1,7 +1,6 @@
 """Batch independence and divergence flagging."""
 
 import numpy as np
-from helpers import set_state
 
 import warpmoth
 

@@ -1,7 +1,6 @@
 """Spatial algebra identities (appendix eqs 28-30), checked against scipy matrix exponentials and numpy."""
 
 import numpy as np
-import pytest
 import warp as wp
 from conftest import expm_twist, vee
 from scipy.spatial.transform import Rotation

@@ -297,7 +297,7 @@ class Simulator:
     # ------------------------------------------------------------------ state
     def initial_state(self) -> State:
         """Thorax at initial.position / initial.euler_deg; twist zero, or the zero-total-momentum twist."""
-        sc, B = self.scene, self.model.batch
+        B = self.model.batch
         st = State(B, self.device, self.S)
         pos = self.model.value("initial.position")
         eul = np.deg2rad(self.model.value("initial.euler_deg"))
@@ -595,11 +595,10 @@ class Simulator:
             if ri in snap:
                 snaps.append(o["internal_wrench"])
                 snap_t.append(st["t"])
-            if ck is not None and (ri + 1) % checkpoint_every == 0 and ri + 1 < T:
+            stop = _stop_after_records is not None and ri + 1 >= _stop_after_records
+            if ck is not None and (stop or ((ri + 1) % checkpoint_every == 0 and ri + 1 < T)):
                 self._save_checkpoint(ck, key, a, step, ri + 1, np.maximum(peak_lam, acc.numpy()[:, 7:10]), lists)
-            if _stop_after_records is not None and ri + 1 >= _stop_after_records:
-                if ck is not None:
-                    self._save_checkpoint(ck, key, a, step, ri + 1, np.maximum(peak_lam, acc.numpy()[:, 7:10]), lists)
+            if stop:
                 raise RunInterrupted(f"stopped after {ri + 1} records (test hook)")
         if ck is not None:
             ck.unlink(missing_ok=True)
