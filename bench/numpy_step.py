@@ -172,10 +172,13 @@ class NumpyMoth:
                 cd = 1.92 - 1.55 * np.cos(2.04 * al - np.deg2rad(9.82))
             elif m.coefficients == L.COEF_SINUSOIDAL:
                 cl, cd = 1.8 * np.sin(2 * al), 1.9 - 1.5 * np.cos(2 * al)
-            else:
+            elif m.coefficients == L.COEF_WANG:
                 cl, cd = 1.2 * np.sin(2 * al), 1.4 - np.cos(2 * al)
+            else:  # thin_airfoil: normal force 2 pi sin(alpha)
+                cl, cd = np.pi * np.sin(2 * al), 2 * np.pi * np.sin(al) ** 2
             eL = np.stack([0 * un, -np.sign(Un) * np.abs(ua), np.abs(un) * np.sign(Ua)], -1)
-            eL = np.where(((Un == 0) | (Ua == 0))[..., None], 0.0, eL)
+            band = 1e-9 if eta.dtype == np.float64 else 1e-4  # lift tie-break on its jumps (kernels/aerodynamics.py)
+            eL = np.where(((np.abs(Un) <= band * q) | (np.abs(Ua) <= band * q))[..., None], 0.0, eL)
             f = (0.5 * rho * c * q2)[..., None] * (cl[..., None] * eL - cd[..., None] * np.stack([0 * un, un, ua], -1))
             f = np.where(((rho * c) == 0)[..., None] | (q2 == 0)[..., None], 0.0, f)
             F += np.concatenate([f, np.cross(r_ac, f)], -1)

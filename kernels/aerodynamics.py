@@ -9,9 +9,22 @@ the chord runs from P along e_c = side * a (side = -1 right wing, +1 left wing) 
   motion.
 - Stationary term  F_stat = 1/2 rho c q^2 (C_L e_L - C_D u), u = U_p / q, with e_L the unit vector normal to u in the
   (n, a) plane on the side of the plate's normal force -sign(U_n) n (so lift and drag flip consistently with the stroke).
-- Rotational circulation  F_rot = rho c^2 q C_rot (side Omega_s) n, C_rot = pi (0.75 - x0): thin-airfoil circulation of
-  the pitch rate Omega_s about the span axis (pitch axis = leading edge, x0 = 0), acting as an extra normal velocity at
-  3/4 chord; zero for zero pitch rate.
+  On the chord line (U_n = 0) and on its normal (U_a = 0) the lift direction is undefined and the fitted C_L jumps
+  (Dickinson: C_L(0) = 0.027, C_L(90 deg) = 0.101); within a relative band |U_n| or |U_a| <= LIFT_TIE_BAND q (1e-9
+  in float64, 1e-4 in float32: far above the round-off of the time laws, far below any resolved angle) the lift takes
+  the mean of its two one-sided values, which is zero.  That is the value a trapezoid/Simpson rule needs at a jump
+  that falls on a sample (it then integrates the jump exactly), and it makes samples taken exactly at the jump
+  instants independent of the rounding of t (e.g. phi = 0, 45, 90 deg on a 200-step grid).
+- Rotational circulation  F_rot = rho c^2 q C_rot (side Omega_s) n.  Thin-airfoil theory (Pistolesi's 3/4-chord
+  theorem; Fung 1969; Sane & Dickinson 2002): the circulation of a plate in rigid motion is Gamma = pi c w(3/4 c), with
+  w the normal velocity relative to the air at 3/4 chord.  The section's velocity field is linear along the chord,
+  w(x) = w(x_v c) + Omega c (x - x_v c) (sign per the section's side), so with the stationary term evaluated at the
+  velocity point x_v (here the aerodynamic centre x_ac) the pitch-rate part left for the rotational term is
+  Omega c (0.75 - x_v): C_rot = pi (0.75 - x_v).  The pitch axis does not enter (the often-quoted pi (0.75 - x0) is
+  the same statement for the velocity taken at the pitch axis x0); ``aerodynamics.rotational_coefficient = "auto"``
+  (default) sets C_rot = pi (0.75 - center_chord_fraction) per instance, a number overrides it (e.g. a measured
+  1.55).  With the potential-flow flat-plate fits (``thin_airfoil``: normal force 2 pi sin(alpha), C_L = pi sin 2a,
+  C_D = 2 pi sin^2 a) stationary + rotational then reproduce the thin-airfoil force rho U Gamma for any x_ac (tested).
 - Both act at the aerodynamic centre and are carried to P with Ad* (eq 27): moment r_ac x f.
 - Added mass  F_add = -(M_add eta_r' - ad*_eta_r(M_add eta_r)) (Kirchhoff form of d(M_add eta)/dt in the moving frame,
   eta_r = twist relative to the air, so a uniform wind and a uniform motion give the same force) with
@@ -24,10 +37,19 @@ import functools
 import math
 import types
 
+import numpy as np
 import warp as wp
 
 from . import layout as L
 from .spatial import spatial
+
+
+LIFT_TIE_BAND = {wp.float64: 1.0e-9, wp.float32: 1.0e-4}  # relative band |U_n|/q, |U_a|/q of the lift tie-break
+
+
+def rotational_coefficient_auto(velocity_point_fraction):
+    """C_rot = pi (0.75 - x_v) consistent with the stationary term taken at the chord fraction x_v (module docstring)."""
+    return np.pi * (0.75 - np.asarray(velocity_point_fraction, dtype=np.float64))
 
 
 @functools.lru_cache(maxsize=None)
@@ -39,16 +61,22 @@ def aerodynamics(S):
     vec2 = wp.types.vector(2, S)
     off_l = 7.20 * math.pi / 180.0
     off_d = 9.82 * math.pi / 180.0
+    band = S(LIFT_TIE_BAND[S])
+    two_pi = 2.0 * math.pi  # computed here: Warp evaluates S(2.0 * math.pi) inside a function in float32
 
     @wp.func
     def force_coefficients(model: int, alpha: S) -> vec2:
-        """(C_L, C_D) at alpha in [0, pi/2] (Dickinson et al. 1999 fit, or the sinusoidal fits)."""
+        """(C_L, C_D) at alpha in [0, pi/2]: Dickinson et al. 1999 fit, the sinusoidal fits, Wang et al. 2004, or the
+        potential-flow flat plate without leading-edge suction (normal force 2 pi sin a: C_L = pi sin 2a, C_D = 2 pi sin^2 a)."""
         if model == L.COEF_DICKINSON:
             return vec2(S(0.225) + S(1.58) * wp.sin(S(2.13) * alpha - S(off_l)),
                         S(1.92) - S(1.55) * wp.cos(S(2.04) * alpha - S(off_d)))
         if model == L.COEF_SINUSOIDAL:
             return vec2(S(1.8) * wp.sin(S(2.0) * alpha), S(1.9) - S(1.5) * wp.cos(S(2.0) * alpha))
-        return vec2(S(1.2) * wp.sin(S(2.0) * alpha), S(1.4) - wp.cos(S(2.0) * alpha))
+        if model == L.COEF_WANG:
+            return vec2(S(1.2) * wp.sin(S(2.0) * alpha), S(1.4) - wp.cos(S(2.0) * alpha))
+        sa = wp.sin(alpha)
+        return vec2(S(math.pi) * wp.sin(S(2.0) * alpha), S(two_pi) * sa * sa)
 
     @wp.func
     def section_wrench(terms: int, model: int, rho: S, c: S, side: S, x_ac: S, c_rot: S, eta: vec6, wind_local: vec3):
@@ -71,8 +99,8 @@ def aerodynamics(S):
             alpha = wp.atan2(wp.abs(Un), wp.abs(Ua))
             cl_cd = force_coefficients(model, alpha)
             eL = vec3(zero, -wp.sign(Un) * wp.abs(ua), wp.abs(un) * wp.sign(Ua))
-            if Un == zero or Ua == zero:
-                eL = vec3(zero, zero, zero)
+            if wp.abs(Un) <= band * q or wp.abs(Ua) <= band * q:
+                eL = vec3(zero, zero, zero)  # on a jump of the lift: the mean of both sides
             f = half * rho * c * q2 * (cl_cd[0] * eL - cl_cd[1] * vec3(zero, un, ua))
             fs = sp.join(f, wp.cross(r_ac, f))
         if (terms & L.AERO_ROT) != 0:

@@ -35,6 +35,7 @@ def forward_sweep(S):
     zero = S(0.0)
     one = S(1.0)
     half = S(0.5)
+    big = S(float("inf"))
 
     @wp.func
     def elementary_rotation(GR: mat33, eta: vec6, zeta: vec6, axis: int, q: S, qd: S, qdd: S):
@@ -134,9 +135,11 @@ def forward_sweep(S):
         B_root: wp.array2d(dtype=vec6),
         zeta_root: wp.array2d(dtype=vec6),
         H_thorax: wp.array2d(dtype=vec6),
+        Hf_thorax: wp.array2d(dtype=vec6),
         C_thorax: wp.array2d(dtype=vec4),
         aero_root: wp.array3d(dtype=vec6),
         wing_energy: wp.array2d(dtype=vec4),
+        node_speed_max: wp.array2d(dtype=S),
         # per-node storage (store == 1)
         node_R: wp.array3d(dtype=mat33),
         node_p: wp.array3d(dtype=vec3),
@@ -195,11 +198,13 @@ def forward_sweep(S):
         Faero_stat = vec6()
         Faero_rot = vec6()
         Hj = vec6()
+        Hfj = vec6()
         kinetic = zero
         p_stat = zero
         p_rot = zero
         mass = zero
         first = vec3(zero, zero, zero)
+        speed = zero  # max over the nodes of |V| and |Omega| (divergence check of every mode, tethered included)
         for i in range(n_nodes):
             x = S(float(i)) * dX
             if i > 0:
@@ -218,6 +223,9 @@ def forward_sweep(S):
                     # torsion alone: the two half rotations about s are one exp(q_x A_s) (same one-parameter subgroup)
                     GR, eta, zeta = elementary_rotation(GR, eta, zeta, 0, px * hx[0], px * hx[1], px * hx[2])
                 Gp, eta, zeta = elementary_translation(GR, Gp, eta, zeta, half * dX)
+            speed = wp.max(speed, wp.max(wp.length(sp.lin(eta)), wp.length(sp.ang(eta))))
+            if not wp.isfinite(wp.length(eta)):
+                speed = big
             weight = dX
             if i == 0 or i == n_nodes - 1:
                 weight = half * dX
@@ -238,8 +246,10 @@ def forward_sweep(S):
             # F_gyr,j - F_ext,j accumulated together (26) - (25): one transport per node
             Bsum = Bsum + weight * sp.wrench_to_parent(GR, Gp, Mu * zeta - sp.coad(eta, Ms * eta) - Fbar)
             if store == 1:
-                h = Ms * eta  # structural momentum (the fluid's impulse is not counted)
+                h = Ms * eta  # structural momentum
                 Hj = Hj + weight * sp.wrench_to_parent(GR, Gp, h)
+                # impulse of the fluid (Kirchhoff): M_add times the twist relative to the air
+                Hfj = Hfj + weight * sp.wrench_to_parent(GR, Gp, Ma * (eta - sp.join(w_l, vec3(zero, zero, zero))))
                 Faero_stat = Faero_stat + weight * sp.wrench_to_parent(GR, Gp, fs)
                 Faero_rot = Faero_rot + weight * sp.wrench_to_parent(GR, Gp, fr)
                 kinetic = kinetic + weight * half * wp.dot(eta, h)
@@ -261,12 +271,14 @@ def forward_sweep(S):
                 node_M[b, w, i] = Mu
         # --- transport to the thorax frame, eqs (11)-(12)
         M_plus[b, w] = sp.congruence_pose(R_oj, P_oj, Mj)
+        node_speed_max[b, w] = speed
         F_plus[b, w] = sp.wrench_to_parent(R_oj, P_oj, -Bsum - Mj * zeta_j)
         if store == 1:
             M_root[b, w] = Mj
             B_root[b, w] = Bsum
             zeta_root[b, w] = zeta_j
             H_thorax[b, w] = sp.wrench_to_parent(R_oj, P_oj, Hj)
+            Hf_thorax[b, w] = sp.wrench_to_parent(R_oj, P_oj, Hfj)
             com = P_oj + R_oj * (first / mass)
             C_thorax[b, w] = vec4(mass, com[0], com[1], com[2])
             aero_root[b, w, 0] = Faero_stat

@@ -41,6 +41,7 @@ MODE_PRESCRIBED = 2
 COEF_DICKINSON = 0
 COEF_SINUSOIDAL = 1
 COEF_WANG = 2
+COEF_THIN_AIRFOIL = 3
 AERO_STAT = 1  # bit mask of the aerodynamic terms switched on
 AERO_ROT = 2
 AERO_ADD = 4  # thorax acceleration given (kinematic checks, prescribed trajectories)

@@ -22,6 +22,15 @@ def metrics(S):
     vec3, vec4, vec6, mat33 = sp.vec3, sp.vec4, sp.vec6, sp.mat33
     zero = S(0.0)
 
+    @wp.func
+    def max_keep_nonfinite(a: S, x: S) -> S:
+        """max(a, x) that keeps a NaN or inf of either argument (wp.max drops NaN: a NaN design would report 0)."""
+        if not wp.isfinite(a):
+            return a
+        if not wp.isfinite(x):
+            return x
+        return wp.max(a, x)
+
     @wp.kernel(module=MOD)
     def accumulate_metrics(
         n_nodes: int, weight: S,
@@ -47,21 +56,21 @@ def metrics(S):
             jt = joint[b, w]
             p_air = p_air + we[1] + we[2] + pr[0]
             p_mech = p_mech + jt[3] * jt[1] + pr[1] + pr[2]
-            tau = wp.max(tau, wp.abs(jt[3]))
+            tau = max_keep_nonfinite(tau, wp.abs(jt[3]))
             for i in range(n_nodes):
                 L6 = Lam[b, w, i]
-                lam = wp.max(lam, wp.abs(L6[3]))
-                lam_n = wp.max(lam_n, wp.abs(L6[4]))
-                lam_a = wp.max(lam_a, wp.abs(L6[5]))
+                lam = max_keep_nonfinite(lam, wp.abs(L6[3]))
+                lam_n = max_keep_nonfinite(lam_n, wp.abs(L6[4]))
+                lam_a = max_keep_nonfinite(lam_a, wp.abs(L6[5]))
         acc[b, 0] = acc[b, 0] + weight
         acc[b, 1] = acc[b, 1] + weight * F[2]
         acc[b, 2] = acc[b, 2] + weight * F[0]
         acc[b, 3] = acc[b, 3] + weight * F[1]
         acc[b, 4] = acc[b, 4] + weight * p_air
         acc[b, 5] = acc[b, 5] + weight * p_mech
-        acc[b, 6] = wp.max(acc[b, 6], tau)
-        acc[b, 7] = wp.max(acc[b, 7], lam)
-        acc[b, 8] = wp.max(acc[b, 8], lam_n)
-        acc[b, 9] = wp.max(acc[b, 9], lam_a)
+        acc[b, 6] = max_keep_nonfinite(acc[b, 6], tau)
+        acc[b, 7] = max_keep_nonfinite(acc[b, 7], lam)
+        acc[b, 8] = max_keep_nonfinite(acc[b, 8], lam_n)
+        acc[b, 9] = max_keep_nonfinite(acc[b, 9], lam_a)
 
     return types.SimpleNamespace(accumulate_metrics=accumulate_metrics)

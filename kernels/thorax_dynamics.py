@@ -13,7 +13,7 @@ from . import layout as L
 from .forward_sweep import forward_sweep
 from .spatial import kernel_module, spatial
 
-DIVERGENCE_TWIST = 1.0e6  # |eta_o| beyond this (m/s, rad/s) flags an instance as diverged
+DIVERGENCE_TWIST = 1.0e6  # |eta_o| or a node's |V| or |Omega| beyond this (m/s, rad/s) flags an instance as diverged
 DIVERGENCE_POSITION = 1.0e6  # |p_o| beyond this (m) flags an instance as diverged
 
 
@@ -90,7 +90,7 @@ def thorax_dynamics(S):
         p0: wp.array(dtype=vec3), q0: wp.array(dtype=vec4), eta0: wp.array(dtype=vec6), t0: wp.array(dtype=S),
         step0: wp.array(dtype=int), status0: wp.array(dtype=int),
         q_s: wp.array(dtype=vec4), eta_s: wp.array(dtype=vec6),
-        M_plus: wp.array2d(dtype=mat66), F_plus: wp.array2d(dtype=vec6),
+        M_plus: wp.array2d(dtype=mat66), F_plus: wp.array2d(dtype=vec6), node_speed_max: wp.array2d(dtype=S),
         k1_p: wp.array(dtype=vec3), k1_q: wp.array(dtype=vec4), k1_eta: wp.array(dtype=vec6),
         k2_p: wp.array(dtype=vec3), k2_q: wp.array(dtype=vec4), k2_eta: wp.array(dtype=vec6),
         k3_p: wp.array(dtype=vec3), k3_q: wp.array(dtype=vec4), k3_eta: wp.array(dtype=vec6),
@@ -98,7 +98,9 @@ def thorax_dynamics(S):
         step1: wp.array(dtype=int), status1: wp.array(dtype=int),
     ):
         """Last RK4 stage and the step y1 = y0 + h/6 (k1 + 2 k2 + 2 k3 + k4); flags non-finite or blown-up instances
-        (status = step number at detection, 1-based) and freezes them at their last good state."""
+        (status = step number at detection, 1-based) and freezes them at their last good state.  Checked in every mode
+        (tethered too, whose thorax state never moves): the thorax state, the wing wrenches of the last stage and the
+        node speeds |V|, |Omega| of both wings (< DIVERGENCE_TWIST)."""
         b = wp.tid()
         h = params[L.DT, b]
         if status0[b] != 0:
@@ -121,8 +123,10 @@ def thorax_dynamics(S):
         en = eta0[b] + s6 * (k1_eta[b] + two * k2_eta[b] + two * k3_eta[b] + ed)
         qnorm = wp.length(qn)
         ok = wp.isfinite(qnorm) and wp.isfinite(wp.length(pn)) and wp.isfinite(wp.length(en))
+        ok = ok and wp.isfinite(wp.length(F_plus[b, 0])) and wp.isfinite(wp.length(F_plus[b, 1]))
         if ok:
             ok = wp.length(en) < S(DIVERGENCE_TWIST) and wp.length(pn) < S(DIVERGENCE_POSITION) and qnorm > S(0.5)
+            ok = ok and wp.max(node_speed_max[b, 0], node_speed_max[b, 1]) < S(DIVERGENCE_TWIST)
         if ok:
             p1[b] = pn
             q1[b] = qn / qnorm
@@ -144,15 +148,17 @@ def thorax_dynamics(S):
         p_o: wp.array(dtype=vec3), q_o: wp.array(dtype=vec4), eta_o: wp.array(dtype=vec6),
         M_plus: wp.array2d(dtype=mat66), F_plus: wp.array2d(dtype=vec6),
         M_root: wp.array2d(dtype=mat66), B_root: wp.array2d(dtype=vec6), zeta_root: wp.array2d(dtype=vec6),
-        H_thorax: wp.array2d(dtype=vec6), C_thorax: wp.array2d(dtype=vec4), time: wp.array(dtype=S),
+        H_thorax: wp.array2d(dtype=vec6), Hf_thorax: wp.array2d(dtype=vec6), C_thorax: wp.array2d(dtype=vec4),
+        time: wp.array(dtype=S),
         wing_energy: wp.array2d(dtype=vec4), prescribed: wp.array(dtype=vec6),
         etadot_o: wp.array(dtype=vec6), tether: wp.array(dtype=vec6),
         F_joint: wp.array2d(dtype=vec6), etadot_joint: wp.array2d(dtype=vec6), joint: wp.array2d(dtype=vec4),
-        momentum: wp.array(dtype=vec6), com: wp.array(dtype=vec4),
+        momentum: wp.array(dtype=vec6), impulse: wp.array(dtype=vec6), com: wp.array(dtype=vec4),
         joint_R: wp.array2d(dtype=mat33), joint_P: wp.array2d(dtype=vec3), kinetic: wp.array(dtype=S),
     ):
         """eta_dot_o (10), holding wrench, F_j (6)/(7)/(22) = M_j eta_dot_j + F_gyr,j - F_ext,j, joint torque A_j^T F_j,
-        total momentum about the world origin and centre of mass."""
+        structural momentum and total impulse (structure + added-mass impulse of the air) about the world origin (world
+        axes), centre of mass."""
         b = wp.tid()
         q = q_o[b]
         eta = eta_o[b]
@@ -166,6 +172,7 @@ def thorax_dynamics(S):
         p = p_o[b]
         Mo = thorax_inertia(params, b)
         Htot = sp.wrench_to_parent(R, p, Mo * eta)
+        Hfluid = vec6()
         mt = params[L.THORAX_MASS, b]
         first = mt * p
         omega = params[L.OMEGA, b]
@@ -180,23 +187,29 @@ def thorax_dynamics(S):
             F_joint[b, w] = Fj
             joint[b, w] = vec4(rl[0], rl[1], rl[2], Fj[5])  # r, r_dot, r_ddot, tau = A_j^T F_j
             Htot = Htot + sp.wrench_to_parent(R, p, H_thorax[b, w])
+            Hfluid = Hfluid + sp.wrench_to_parent(R, p, Hf_thorax[b, w])
             cw = C_thorax[b, w]
             mt = mt + cw[0]
             first = first + cw[0] * (p + R * vec3(cw[1], cw[2], cw[3]))
         momentum[b] = Htot
+        impulse[b] = Htot + Hfluid
         kinetic[b] = S(0.5) * wp.dot(eta, Mo * eta) + wing_energy[b, 0][0] + wing_energy[b, 1][0]
         c = first / mt
         com[b] = vec4(mt, c[0], c[1], c[2])
 
     @wp.kernel(module=MOD)
-    def zero_momentum_twist(
-        params: wp.array2d(dtype=S), p_o: wp.array(dtype=vec3), q_o: wp.array(dtype=vec4),
-        M_plus: wp.array2d(dtype=mat66), H_thorax: wp.array2d(dtype=vec6), eta_o: wp.array(dtype=vec6),
+    def zero_impulse_twist(
+        params: wp.array2d(dtype=S), M_plus: wp.array2d(dtype=mat66), H_thorax: wp.array2d(dtype=vec6),
+        Hf_thorax: wp.array2d(dtype=vec6), eta_o: wp.array(dtype=vec6),
     ):
-        """Thorax twist making the total momentum zero: M0+ eta_o + sum_j H_j(eta_o = 0) = 0 (sweep run at eta_o = 0)."""
+        """Thorax twist making the total impulse of body + fluid zero.  The impulse in the thorax frame is linear in
+        eta_o: I(eta_o) = M0+ eta_o + sum_j (H_j + H_fluid,j)(eta_o = 0), where M0+ (11) holds the structural and the
+        added mass (the same M_s + M_add whose products with the node twists give H_j + H_fluid,j), so solving
+        M0+ eta_o = -sum_j (H_j + H_fluid,j)(0) with the sweep run at eta_o = 0 zeroes it exactly (in vacuum: the total
+        momentum)."""
         b = wp.tid()
         M0p = thorax_inertia(params, b) + M_plus[b, 0] + M_plus[b, 1]
-        eta_o[b] = -sp.spd_solve6(M0p, H_thorax[b, 0] + H_thorax[b, 1])
+        eta_o[b] = -sp.spd_solve6(M0p, H_thorax[b, 0] + H_thorax[b, 1] + Hf_thorax[b, 0] + Hf_thorax[b, 1])
 
     return types.SimpleNamespace(rk4_stage=rk4_stage, rk4_finish=rk4_finish, observe=observe,
-                                 zero_momentum_twist=zero_momentum_twist, thorax_inertia=thorax_inertia)
+                                 zero_impulse_twist=zero_impulse_twist, thorax_inertia=thorax_inertia)

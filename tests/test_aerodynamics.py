@@ -93,7 +93,8 @@ def test_rotational_force_zero_without_pitch_rate_and_closed_form_when_pitching(
         Uvec = np.cross(psid * s_w, r_ac) - np.array([U, 0, 0])
         Up = Uvec - (Uvec @ s_w) * s_w
         q = np.linalg.norm(Up)
-        expected = RHO * c**2 * q * sc["aerodynamics.rotational_coefficient"] * (-psid) * n_w * l
+        c_rot = np.pi * (0.75 - x_ac)  # "auto": thin-airfoil 3/4-chord circulation relative to the x_ac velocity
+        expected = RHO * c**2 * q * c_rot * (-psid) * n_w * l
         np.testing.assert_allclose(res.aero_force[k, 0, 0, 1], expected, rtol=1e-10, atol=1e-14)
     still = warpmoth.Simulator(sc.with_overrides({"kinematics.pitch.amplitude_deg": 0.0})).run(periods=0.2, record_every=5)
     np.testing.assert_array_equal(still.aero_force[:, :, :, 1], 0.0)
@@ -142,7 +143,9 @@ def test_mean_lift_converges(hawkmoth):
     """Tethered (kinematics prescribed), paper's Dickinson fits: mean lift vs N, elliptic chord (observed order ~1.5);
     free flight over two periods, smooth sinusoidal fits: vs steps per period (RK4, observed order ~4).
     (With the Dickinson fits, C_L(0) = 0.027 and C_L(90 deg) = 0.101 make the lift jump where the flow crosses the
-    chord line or its normal, and the step convergence drops to first order.)"""
+    chord line or its normal, and the step convergence drops to first order.)  With the rotational term on, the
+    step-to-step differences used to stall near 1e-6 relative; with the consistent zero-impulse start and C_rot they
+    converge at order ~4 like the rest."""
     lifts = []
     for n in (9, 17, 33, 65):
         r = warpmoth.Simulator(hawkmoth.with_overrides({"thorax.mode": "tethered", "numerics.nodes": n})).run(periods=2)
@@ -159,10 +162,7 @@ def test_mean_lift_converges(hawkmoth):
             lifts.append(r.period_mean(r.lift)[0])
         d = np.abs(np.diff(lifts))
         orders = np.log2(d[:-1] / d[1:])
-        if not rot:
-            assert np.all(orders > 3.0), (lifts, orders)
-        else:  # observed: the differences stall near 1e-6 relative (no clean order), converged for practical purposes
-            assert d.max() < 2e-6 * abs(lifts[-1]), (lifts, orders)
+        assert np.all(orders > 2.0) and orders[-1] > 3.5, (rot, lifts, orders)
 
 
 def test_prescribed_motion_equals_wind_galilean_invariance(hawkmoth):

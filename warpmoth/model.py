@@ -13,12 +13,14 @@ from typing import Any
 import numpy as np
 
 from .kernels import layout as L
+from .kernels.aerodynamics import rotational_coefficient_auto
 from .scene import MAX_HARMONICS, SCHEMA, Scene, SceneError
 
 _PROFILE = {"none": L.PROFILE_NONE, "exp_saturating": L.PROFILE_EXP_SATURATING, "uniform": L.PROFILE_UNIFORM}
 _CHORD = {"uniform": L.CHORD_UNIFORM, "elliptic": L.CHORD_ELLIPTIC}
 _MODE = {"free": L.MODE_FREE, "tethered": L.MODE_TETHERED, "prescribed": L.MODE_PRESCRIBED}
-_COEF = {"dickinson1999": L.COEF_DICKINSON, "sinusoidal": L.COEF_SINUSOIDAL, "wang2004": L.COEF_WANG}
+_COEF = {"dickinson1999": L.COEF_DICKINSON, "sinusoidal": L.COEF_SINUSOIDAL, "wang2004": L.COEF_WANG,
+         "thin_airfoil": L.COEF_THIN_AIRFOIL}
 STRAINS = ("kinematics.torsion", "kinematics.bending_y", "kinematics.bending_z")
 
 
@@ -136,8 +138,11 @@ class Model:
         P[L.GRAVITY_X:L.GRAVITY_X + 3] = val("environment.gravity").T
         P[L.AIR_DENSITY] = val("environment.air_density")
         P[L.WIND_X:L.WIND_X + 3] = val("environment.wind").T
-        P[L.C_ROT] = val("aerodynamics.rotational_coefficient")
-        P[L.AC_FRACTION] = val("aerodynamics.center_chord_fraction")
+        P[L.AC_FRACTION] = x_ac = val("aerodynamics.center_chord_fraction")
+        if "aerodynamics.rotational_coefficient" not in overrides and scene["aerodynamics.rotational_coefficient"] == "auto":
+            P[L.C_ROT] = rotational_coefficient_auto(x_ac)
+        else:
+            P[L.C_ROT] = val("aerodynamics.rotational_coefficient")
         P[L.DT] = 1.0 / (f * self.steps_per_period)
         x = np.arange(self.nodes)[None, :] * (span / (self.nodes - 1))[:, None]
         area = (trapezoid_weights(self.nodes, span) * chord_at(scene["wing.chord.shape"], cmax, span, x)).sum(axis=1)

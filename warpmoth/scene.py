@@ -41,6 +41,7 @@ class Spec:
     rule: str = ""  # what is allowed, in words
     choices: tuple = ()
     max_len: int = 0
+    auto: bool = False  # the string "auto" is also allowed (resolved per instance by the model)
 
 
 def _pos(x):
@@ -112,11 +113,15 @@ SCHEMA: dict[str, Spec] = {
     "environment.gravity": _V3([0.0, 0.0, -9.81], "gravity vector in the world frame (z up)", "m/s^2"),
     "environment.air_density": _F(1.2, "air density (0 switches aerodynamics off exactly)", "kg/m^3", _nonneg, "a number >= 0"),
     "environment.wind": _V3([0.0, 0.0, 0.0], "uniform wind velocity in the world frame", "m/s"),
-    "aerodynamics.coefficients": _C("dickinson1999", ("dickinson1999", "sinusoidal", "wang2004"),
+    "aerodynamics.coefficients": _C("dickinson1999", ("dickinson1999", "sinusoidal", "wang2004", "thin_airfoil"),
                                     "stationary C_L, C_D fits: dickinson1999 = 0.225 + 1.58 sin(2.13a - 7.20), 1.92 - 1.55 cos(2.04a - 9.82) "
-                                    "(deg); sinusoidal = 1.8 sin 2a, 1.9 - 1.5 cos 2a; wang2004 = 1.2 sin 2a, 1.4 - cos 2a"),
-    "aerodynamics.rotational_coefficient": _F(0.75 * math.pi, "C_rot of the rotational circulation; pi (0.75 - x0) with the "
-                                              "pitch axis x0 = 0 (the leading edge, about which the sections twist)", ""),
+                                    "(deg); sinusoidal = 1.8 sin 2a, 1.9 - 1.5 cos 2a; wang2004 = 1.2 sin 2a, 1.4 - cos 2a; "
+                                    "thin_airfoil = potential-flow flat plate, normal force 2 pi sin a (pi sin 2a, 2 pi sin^2 a)"),
+    "aerodynamics.rotational_coefficient": Spec(
+        "float", "auto", "C_rot of the rotational circulation rho c^2 |U| C_rot Omega_s; \"auto\" = pi (0.75 - "
+        "center_chord_fraction), consistent with the stationary term taken at that point (thin-airfoil 3/4-chord "
+        "circulation, see kernels/aerodynamics.py), or a number (e.g. a measured 1.55)", "", True, _any,
+        "\"auto\" or any finite number", auto=True),
     "aerodynamics.center_chord_fraction": _F(0.25, "aerodynamic centre, chord fraction from the leading edge", "",
                                              _fraction, "a number in [0, 1]"),
     "aerodynamics.stationary": Spec("bool", True, "stationary (translational) lift and drag on", "", False, None, "true or false"),
@@ -154,8 +159,10 @@ SCHEMA: dict[str, Spec] = {
     "initial.euler_deg": _V3([0.0, 0.0, 0.0], "initial thorax attitude: roll, pitch, yaw (ZYX order)", "deg"),
     "initial.twist": _V6([0.0] * 6, "initial thorax body twist (V, Omega); used when zero_momentum is false and by "
                          "the prescribed mode", "m/s, rad/s"),
-    "initial.zero_momentum": Spec("bool", True, "start with the thorax twist that makes the total momentum zero "
-                                  "(else the thorax starts at rest)", "", False, None, "true or false"),
+    "initial.zero_momentum": Spec("bool", True, "free flight: start with the thorax twist that makes the total impulse of "
+                                  "body + surrounding fluid zero (structural momentum + added-mass impulse of the wings, "
+                                  "relative to the air; in vacuum, the total momentum), as for a moth released in still "
+                                  "air; false: the thorax starts at initial.twist", "", False, None, "true or false"),
 }
 
 
@@ -200,6 +207,8 @@ def coerce_value(key: str, value: Any) -> Any:
     s = SCHEMA[key]
     bad = f"scene key '{key}' = {value!r}: must be {s.rule}" + (f" ({s.unit})" if s.unit else "")
     if s.kind == "float":
+        if s.auto and value == "auto":
+            return "auto"
         if not _is_num(value) or not math.isfinite(float(value)) or not s.check(float(value)):
             raise SceneError(bad)
         return float(value)

@@ -105,9 +105,11 @@ class _Sweep:
         self.B_root = wp.zeros((B, 2), dtype=vec6, device=device)
         self.zeta_root = wp.zeros((B, 2), dtype=vec6, device=device)
         self.H_thorax = wp.zeros((B, 2), dtype=vec6, device=device)
+        self.Hf_thorax = wp.zeros((B, 2), dtype=vec6, device=device)
         self.C_thorax = wp.zeros((B, 2), dtype=vec4, device=device)
         self.aero_root = wp.zeros((B, 2, 3), dtype=vec6, device=device)
         self.wing_energy = wp.zeros((B, 2), dtype=vec4, device=device)
+        self.node_speed_max = wp.zeros((B, 2), dtype=S, device=device)
         self.node_R = wp.zeros((B, 2, n), dtype=mat33, device=device)
         self.node_p = wp.zeros((B, 2, n), dtype=vec3, device=device)
         self.node_eta = wp.zeros((B, 2, n), dtype=vec6, device=device)
@@ -120,8 +122,8 @@ class _Sweep:
         self.store = 1 if store else 0
 
     def outputs(self):
-        return [self.M_plus, self.F_plus, self.M_root, self.B_root, self.zeta_root, self.H_thorax, self.C_thorax,
-                self.aero_root, self.wing_energy, self.node_R, self.node_p, self.node_eta, self.node_zeta, self.node_F,
+        return [self.M_plus, self.F_plus, self.M_root, self.B_root, self.zeta_root, self.H_thorax, self.Hf_thorax, self.C_thorax,
+                self.aero_root, self.wing_energy, self.node_speed_max, self.node_R, self.node_p, self.node_eta, self.node_zeta, self.node_F,
                 self.node_M, self.node_Ma, self.node_Fav, self.node_xidot]
 
 
@@ -130,7 +132,9 @@ class Result:
     """Recorded trajectories, numpy arrays with leading dims [T (records), B (instances)].
 
     Twists are (V, Omega) in the thorax frame; wrenches (f, m).  ``reaction_wrench`` is F_j, the wrench of the
-    thorax on wing j in the joint frame j (eq 6/7/22); ``momentum`` is (linear, angular about the world origin)."""
+    thorax on wing j in the joint frame j (eq 6/7/22); ``momentum`` is the structural momentum (linear, angular about the
+    world origin, world axes) and ``impulse`` the total impulse of body + fluid (momentum + the wings' added-mass impulse
+    M_add eta_r relative to the air), the quantity a zero-momentum start sets to zero."""
 
     time: np.ndarray
     position: np.ndarray
@@ -152,6 +156,7 @@ class Result:
     aero_power: np.ndarray | None = None  # [T, B, 3] power delivered by the air to the wings (stat, rot, add)
     joint_power: np.ndarray | None = None  # [T, B, 3] actuation power: flapping joints, strain field, root pitch
     kinetic_energy: np.ndarray | None = None  # [T, B] kinetic energy of thorax + wings (structure only)
+    impulse: np.ndarray | None = None  # [T, B, 6] total impulse of body + fluid (world origin, world axes)
     frequency: np.ndarray | None = None  # [B]
     peak_internal_torque: np.ndarray | None = None  # [B, 3] max |angular part of Lambda| (s, n, a) over records, span, wings
     gravity: np.ndarray | None = None  # [B, 3]
@@ -178,7 +183,7 @@ class Result:
         out = {k: getattr(self, k) for k in ("time", "position", "quaternion", "twist", "acceleration", "joint_angle",
                                              "joint_rate", "joint_torque", "reaction_wrench", "tether_wrench",
                                              "momentum", "com", "total_mass", "status", "aero_force", "aero_moment",
-                                             "aero_power", "joint_power", "kinetic_energy", "record_steps")}
+                                             "aero_power", "joint_power", "kinetic_energy", "impulse", "record_steps")}
         if self.internal_wrench is not None:
             out.update(snapshot_time=self.snapshot_time, internal_wrench=self.internal_wrench, node_x=self.node_x)
         for k, v in self.params.items():
@@ -196,10 +201,13 @@ class Result:
         return np.broadcast_to(w[:, None], self.time.shape)
 
     def period_mean(self, x: np.ndarray) -> np.ndarray:
-        """Mean over the whole periods after the first (:meth:`period_weights`) of a [T, B, ...] array."""
+        """Mean over the whole periods after the first (:meth:`period_weights`) of a [T, B, ...] array; NaN for a
+        diverged instance (its records after the divergence are of a frozen state)."""
         w = self.period_weights()
         w = w.reshape(w.shape + (1,) * (x.ndim - 2))
-        return (x * w).sum(axis=0) / w.sum(axis=0)
+        m = (x * w).sum(axis=0) / w.sum(axis=0)
+        ok = (self.status == 0).reshape((-1,) + (1,) * (m.ndim - 1))
+        return np.where(ok, m, np.nan)
 
     @property
     def lift(self) -> np.ndarray:
@@ -239,6 +247,8 @@ class Result:
             "thorax_displacement_norm_m": np.linalg.norm(disp, axis=-1).tolist(),
             "peak_flapping_torque_Nm": np.abs(self.joint_torque).max(axis=(0, 2)).tolist(),
             "momentum_drift_linear_kg_m_s": np.abs(self.momentum[:, :, :3] - self.momentum[:1, :, :3]).max(axis=(0, 2)).tolist(),
+            "initial_momentum_structural": self.momentum[0].tolist(),
+            "initial_impulse_total": self.impulse[0].tolist() if self.impulse is not None else None,
             "momentum_drift_angular_kg_m2_s": np.abs(self.momentum[:, :, 3:] - self.momentum[:1, :, 3:]).max(axis=(0, 2)).tolist(),
             "status": ["ok" if s == 0 else f"diverged at step {int(s)}" for s in self.status],
             "total_mass_kg": self.total_mass.tolist(),
@@ -283,7 +293,8 @@ class Simulator:
             "prescribed": wp.zeros(B, dtype=v6, device=dev), "etadot_o": wp.zeros(B, dtype=v6, device=dev),
             "tether": wp.zeros(B, dtype=v6, device=dev), "F_joint": wp.zeros((B, 2), dtype=v6, device=dev),
             "etadot_joint": wp.zeros((B, 2), dtype=v6, device=dev), "joint": wp.zeros((B, 2), dtype=v4, device=dev),
-            "momentum": wp.zeros(B, dtype=v6, device=dev), "com": wp.zeros(B, dtype=v4, device=dev),
+            "momentum": wp.zeros(B, dtype=v6, device=dev), "impulse": wp.zeros(B, dtype=v6, device=dev),
+            "com": wp.zeros(B, dtype=v4, device=dev),
             "joint_R": wp.zeros((B, 2), dtype=m33, device=dev), "joint_P": wp.zeros((B, 2), dtype=v3, device=dev),
             "kinetic": wp.zeros(B, dtype=S, device=dev),
         }
@@ -296,7 +307,8 @@ class Simulator:
 
     # ------------------------------------------------------------------ state
     def initial_state(self) -> State:
-        """Thorax at initial.position / initial.euler_deg; twist zero, or the zero-total-momentum twist."""
+        """Thorax at initial.position / initial.euler_deg; twist initial.twist (free, prescribed) or zero (tethered), or in
+        free flight with initial.zero_momentum the twist of zero total impulse of body + fluid (``zero_impulse_twist``)."""
         B = self.model.batch
         st = State(B, self.device, self.S)
         pos = self.model.value("initial.position")
@@ -308,8 +320,9 @@ class Simulator:
             st.eta.assign(self.model.value("initial.twist").astype(self.np_dtype))
         if self.model.zero_momentum:
             self._launch_sweep(st, self._obs_sweep)
-            wp.launch(self.k_thx.zero_momentum_twist, dim=B, device=self.device,
-                      inputs=[self.params, st.p, st.q, self._obs_sweep.M_plus, self._obs_sweep.H_thorax, st.eta])
+            sw = self._obs_sweep
+            wp.launch(self.k_thx.zero_impulse_twist, dim=B, device=self.device,
+                      inputs=[self.params, sw.M_plus, sw.H_thorax, sw.Hf_thorax], outputs=[st.eta])
         return st
 
     # ------------------------------------------------------------------ step
@@ -343,7 +356,7 @@ class Simulator:
         (k1p, k1q, k1e), (k2p, k2q, k2e), (k3p, k3q, k3e) = self._k
         wp.launch(self.k_thx.rk4_finish, dim=B, device=dev,
                   inputs=[self.params, m.mode, y.p, y.q, y.eta, y.t, y.step, y.status, last.q, last.eta,
-                          sw.M_plus, sw.F_plus, k1p, k1q, k1e, k2p, k2q, k2e, k3p, k3q, k3e],
+                          sw.M_plus, sw.F_plus, sw.node_speed_max, k1p, k1q, k1e, k2p, k2q, k2e, k3p, k3q, k3e],
                   outputs=[state_out.p, state_out.q, state_out.eta, state_out.t, state_out.step, state_out.status])
 
     def advance(self, state: State, n: int, use_graph: bool = True) -> State:
@@ -382,9 +395,10 @@ class Simulator:
             mode = L.MODE_PRESCRIBED
         wp.launch(self.k_thx.observe, dim=B, device=dev,
                   inputs=[self.params, mode, state.p, state.q, state.eta, sw.M_plus, sw.F_plus, sw.M_root, sw.B_root,
-                          sw.zeta_root, sw.H_thorax, sw.C_thorax, state.t, sw.wing_energy, o["prescribed"]],
+                          sw.zeta_root, sw.H_thorax, sw.Hf_thorax, sw.C_thorax, state.t, sw.wing_energy,
+                          o["prescribed"]],
                   outputs=[o["etadot_o"], o["tether"], o["F_joint"], o["etadot_joint"], o["joint"], o["momentum"],
-                           o["com"], o["joint_R"], o["joint_P"], o["kinetic"]])
+                           o["impulse"], o["com"], o["joint_R"], o["joint_P"], o["kinetic"]])
         if internal_wrench:
             wp.launch(self.k_bwd.wing_internal_wrench, dim=(B, 2), device=dev,
                       inputs=[m.nodes, self.span, o["etadot_joint"], sw.node_R, sw.node_p, sw.node_eta, sw.node_zeta,
@@ -439,7 +453,7 @@ class Simulator:
                 "peak_flapping_torque_Nm": A[:, 6], "peak_torsion_torque_Nm": A[:, 7],
                 "displacement_m": last["p"] - first["p"],
                 "attitude_change_deg": np.degrees(2 * np.arccos(np.clip(np.abs((q0 * q1).sum(-1)), 0, 1))),
-                "status": last["status"]}
+                "status": _flag_nonfinite_metrics(last["status"], A, nsteps)}
 
     def _record_steps(self, periods, record_every):
         if not (isinstance(periods, (int, float)) and math.isfinite(periods) and periods > 0):
@@ -539,7 +553,7 @@ class Simulator:
         a = State(B, self.device, self.S)
         a.assign(initial if initial is not None else self.initial_state())
         recs: dict[str, list] = {k: [] for k in ("time", "position", "quaternion", "twist", "acceleration", "joint",
-                                                "F_joint", "tether", "momentum", "com", "aero_force", "aero_moment",
+                                                "F_joint", "tether", "momentum", "impulse", "com", "aero_force", "aero_moment",
                                                 "aero_power", "joint_power", "kinetic")}
         snaps, snap_t = [], []
         bar = _progress(progress, nsteps)
@@ -584,7 +598,7 @@ class Simulator:
             recs["time"].append(st["t"]), recs["position"].append(st["p"]), recs["quaternion"].append(st["q"])
             recs["twist"].append(st["eta"]), recs["acceleration"].append(o["etadot_o"]), recs["joint"].append(o["joint"])
             recs["F_joint"].append(o["F_joint"]), recs["tether"].append(o["tether"])
-            recs["momentum"].append(o["momentum"]), recs["com"].append(o["com"])
+            recs["momentum"].append(o["momentum"]), recs["com"].append(o["com"]), recs["impulse"].append(o["impulse"])
             fw, mw = self._aero_world(st, o)
             recs["aero_force"].append(fw), recs["aero_moment"].append(mw)
             recs["aero_power"].append(np.stack([o["wing_energy"][..., 1].sum(1), o["wing_energy"][..., 2].sum(1),
@@ -612,6 +626,7 @@ class Simulator:
             twist=np.stack(recs["twist"]), acceleration=np.stack(recs["acceleration"]), joint_angle=J[..., 0],
             joint_rate=J[..., 1], joint_torque=J[..., 3], reaction_wrench=np.stack(recs["F_joint"]),
             tether_wrench=np.stack(recs["tether"]), momentum=np.stack(recs["momentum"]), com=com[..., 1:],
+            impulse=np.stack(recs["impulse"]),
             aero_force=np.stack(recs["aero_force"]), aero_moment=np.stack(recs["aero_moment"]),
             aero_power=np.stack(recs["aero_power"]), joint_power=np.stack(recs["joint_power"]),
             kinetic_energy=np.stack(recs["kinetic"]), frequency=self.model.frequency.copy(),
@@ -622,6 +637,7 @@ class Simulator:
             snapshot_time=np.stack(snap_t) if snaps else None,
             internal_wrench=np.stack(snaps) if snaps else None,
             node_x=self.model.node_positions() if snaps else None, wall_time=wall)
+        _flag_nonfinite_records(res)
         if record_nodes is not None:
             from .model import chord_at
 
@@ -632,6 +648,26 @@ class Simulator:
                                       self.model.node_positions())[record_nodes]
             res.leading_edge_radius = P[L.LE_RADIUS][record_nodes]
         return res
+
+
+def _flag_nonfinite_metrics(status: np.ndarray, acc: np.ndarray, nsteps: int) -> np.ndarray:
+    """Status of run_metrics: an instance marked ok whose accumulated metrics are not finite is flagged at the last step
+    (the kernels' per-step check flags divergence at its step; this only catches what slipped through)."""
+    status = status.copy()
+    status[(status == 0) & ~np.isfinite(acc).all(axis=1)] = nsteps
+    return status
+
+
+def _flag_nonfinite_records(res: Result):
+    """Second line of defence behind the kernels' divergence check: an instance still marked ok whose recorded outputs
+    (thorax state, forces, torques, powers, momentum) hold a non-finite value gets status = the step of that record."""
+    T, B = res.time.shape
+    bad = np.zeros((T, B), dtype=bool)
+    for k, v in res.arrays().items():
+        if isinstance(v, np.ndarray) and v.ndim >= 2 and v.shape[:2] == (T, B) and v.dtype.kind == "f":
+            bad |= ~np.isfinite(v.reshape(T, B, -1)).all(axis=2)
+    for b in np.nonzero(bad.any(axis=0) & (res.status == 0))[0]:
+        res.status[b] = max(1, int(res.record_steps[int(np.argmax(bad[:, b]))]))
 
 
 def period_weights_from_steps(rec_steps: list[int], steps_per_period: int) -> np.ndarray:
