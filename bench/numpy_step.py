@@ -8,7 +8,7 @@ aerodynamics, free flight.  `check_against_warp()` verifies it agrees with the W
 
 import numpy as np
 
-from warpmoth.kernels import layout as L
+from warpmoth.kernels.data import AeroTerms, ChordShape, Coefficients, Mode, Profile
 
 
 def hat(v):
@@ -69,11 +69,12 @@ def child_matrix(R, p):
     return A
 
 
-def law(P, base, w, t):
-    v, dv, ddv = P[base].copy(), 0.0 * t, 0.0 * t
+def law(c, w, t):
+    """(value, rate, acceleration) of a harmonic law given by its coefficients {offset, cos [B, 3], sin [B, 3]}."""
+    v, dv, ddv = c["offset"].copy(), 0.0 * t, 0.0 * t
     for n in range(1, 4):
         nw = n * w
-        a, b = P[base + n], P[base + 3 + n]
+        a, b = c["cos"][:, n - 1], c["sin"][:, n - 1]
         cs, sn = np.cos(nw * t), np.sin(nw * t)
         v = v + a * cs + b * sn
         dv = dv + nw * (b * cs - a * sn)
@@ -84,21 +85,21 @@ def law(P, base, w, t):
 class NumpyMoth:
     def __init__(self, model):
         self.m = model
-        self.P = model.params  # [NPARAM, B]
+        self.P = model.arrays  # named per-instance parameters (warpmoth.model.Model.arrays)
         if model.profile_kinds[1] or model.profile_kinds[2]:
             raise NotImplementedError("numpy reference: no bending")
-        if model.mode != L.MODE_FREE:
+        if model.mode != Mode.FREE:
             raise NotImplementedError("numpy reference: free flight only")
         P = self.P
         B, N = model.batch, model.nodes
         self.mount = np.zeros((B, 2, 3, 3))
-        Ry = roty(P[L.STROKE_PLANE])
+        Ry = roty(P["stroke_plane"])
         self.mount[:, 0] = Ry @ np.array([[0, 1, 0], [-1, 0, 0], [0, 0, 1.0]])
         self.mount[:, 1] = Ry @ np.array([[0, 1, 0], [1, 0, 0], [0, 0, -1.0]])
-        self.P_oj = np.stack([P[L.ROOT_X:L.ROOT_X + 3].T, (P[L.ROOT_X:L.ROOT_X + 3] * [[1], [-1], [1]]).T], 1)
+        self.P_oj = np.stack([P["root_position"], P["root_position"] * [1, -1, 1]], 1)
         self.mirror = np.array([1.0, -1.0])
         self.side = np.array([-1.0, 1.0])
-        span = P[L.SPAN]
+        span = P["span"]
         self.dX = span / (N - 1)
         x = np.arange(N)[None, :] * self.dX[:, None]  # [B, N]
         self.x = x
@@ -106,24 +107,24 @@ class NumpyMoth:
         w[0] = w[-1] = 0.5
         self.wt = self.dX[:, None] * w[None, :]
         u = 2 * x / span[:, None] - 1
-        c = P[L.CHORD_MAX][:, None] * (np.sqrt(np.maximum(1 - u * u, 0)) if model.chord_shape == L.CHORD_ELLIPTIC else 1 + 0 * u)
+        c = P["chord_max"][:, None] * (np.sqrt(np.maximum(1 - u * u, 0)) if model.chord_shape == ChordShape.ELLIPTIC else 1 + 0 * u)
         self.c = c
-        a1, a2 = P[L.PROFILE], P[L.PROFILE + 1]
-        if model.profile_kinds[0] == L.PROFILE_EXP_SATURATING:
+        a1, a2 = P["torsion_alpha1"], P["torsion_alpha2"]
+        if model.profile_kinds[0] == Profile.EXP_SATURATING:
             I = a1[:, None] * (x + np.exp(-a2[:, None] * x) / a2[:, None])
-        elif model.profile_kinds[0] == L.PROFILE_UNIFORM:
+        elif model.profile_kinds[0] == Profile.UNIFORM:
             I = a1[:, None] * x
         else:
             I = 0 * x
         self.seg = np.diff(I, axis=1)  # [B, N-1]
-        mw = P[L.WING_MASS]
-        mu = mw * P[L.LE_FRACTION] / span
-        sigma = mw * (1 - P[L.LE_FRACTION]) / P[L.MEMBRANE_AREA]
-        r2 = P[L.LE_RADIUS] ** 2
+        mw = P["wing_mass"]
+        mu = mw * P["leading_edge_mass_fraction"] / span
+        sigma = mw * (1 - P["leading_edge_mass_fraction"]) / P["membrane_area"]
+        r2 = P["leading_edge_radius"] ** 2
         # section inertias [B, 2, N, 6, 6] (structural, added)
         Ms = np.zeros((B, 2, N, 6, 6))
         Ma = np.zeros((B, 2, N, 6, 6))
-        rho = P[L.AIR_DENSITY][:, None]
+        rho = P["air_density"][:, None]
         for wi in range(2):
             m = mu[:, None] + sigma[:, None] * c
             ms = np.zeros((B, N, 3))
@@ -138,7 +139,7 @@ class NumpyMoth:
             Ms[:, wi, :, :3, 3:] = -H
             Ms[:, wi, :, 3:, :3] = H
             Ms[:, wi, :, 3:, 3:] = I3
-            if model.aero_terms & L.AERO_ADD:
+            if model.aero_terms & AeroTerms.ADDED_MASS:
                 m22 = rho * np.pi * c * c / 4
                 m66 = rho * np.pi * c ** 4 / 128
                 bo = -self.side[wi] * c / 2
@@ -146,18 +147,18 @@ class NumpyMoth:
                 Ma[:, wi, :, 1, 3] = Ma[:, wi, :, 3, 1] = m22 * bo
                 Ma[:, wi, :, 3, 3] = m22 * bo * bo + m66
         self.Ms, self.Mu = Ms, Ms + Ma
-        a, b_, cc = P[L.THORAX_AX], P[L.THORAX_AX + 1], P[L.THORAX_AX + 2]
-        k = P[L.THORAX_MASS] / 5
+        a, b_, cc = P["thorax_semi_axes"].T
+        k = P["thorax_mass"] / 5
         Mo = np.zeros((B, 6, 6))
-        Mo[:, :3, :3] = P[L.THORAX_MASS][:, None, None] * np.eye(3)
+        Mo[:, :3, :3] = P["thorax_mass"][:, None, None] * np.eye(3)
         Mo[:, 3, 3], Mo[:, 4, 4], Mo[:, 5, 5] = k * (b_ ** 2 + cc ** 2), k * (a ** 2 + cc ** 2), k * (a ** 2 + b_ ** 2)
         self.Mo = Mo
 
     def aero(self, eta, c, side, wind_local):
         P, m = self.P, self.m
-        rho = P[L.AIR_DENSITY][:, None]
+        rho = P["air_density"][:, None]
         r_ac = np.zeros(eta.shape[:-1] + (3,))
-        r_ac[..., 2] = side * P[L.AC_FRACTION][:, None] * c
+        r_ac[..., 2] = side * P["center_chord_fraction"][:, None] * c
         U = eta[..., :3] + np.cross(eta[..., 3:], r_ac) - wind_local
         Un, Ua = U[..., 1], U[..., 2]
         q2 = Un * Un + Ua * Ua
@@ -165,14 +166,14 @@ class NumpyMoth:
         qs = np.where(q > 0, q, 1.0)
         un, ua = Un / qs, Ua / qs
         F = np.zeros(eta.shape)
-        if m.aero_terms & L.AERO_STAT:
+        if m.aero_terms & AeroTerms.STATIONARY:
             al = np.arctan2(np.abs(Un), np.abs(Ua))
-            if m.coefficients == L.COEF_DICKINSON:
+            if m.coefficients == Coefficients.DICKINSON:
                 cl = 0.225 + 1.58 * np.sin(2.13 * al - np.deg2rad(7.20))
                 cd = 1.92 - 1.55 * np.cos(2.04 * al - np.deg2rad(9.82))
-            elif m.coefficients == L.COEF_SINUSOIDAL:
+            elif m.coefficients == Coefficients.SINUSOIDAL:
                 cl, cd = 1.8 * np.sin(2 * al), 1.9 - 1.5 * np.cos(2 * al)
-            elif m.coefficients == L.COEF_WANG:
+            elif m.coefficients == Coefficients.WANG:
                 cl, cd = 1.2 * np.sin(2 * al), 1.4 - np.cos(2 * al)
             else:  # thin_airfoil: normal force 2 pi sin(alpha)
                 cl, cd = np.pi * np.sin(2 * al), 2 * np.pi * np.sin(al) ** 2
@@ -182,22 +183,22 @@ class NumpyMoth:
             f = (0.5 * rho * c * q2)[..., None] * (cl[..., None] * eL - cd[..., None] * np.stack([0 * un, un, ua], -1))
             f = np.where(((rho * c) == 0)[..., None] | (q2 == 0)[..., None], 0.0, f)
             F += np.concatenate([f, np.cross(r_ac, f)], -1)
-        if m.aero_terms & L.AERO_ROT:
+        if m.aero_terms & AeroTerms.ROTATIONAL:
             f = np.zeros(eta.shape[:-1] + (3,))
-            f[..., 1] = rho * c * c * q * P[L.C_ROT][:, None] * side * eta[..., 3]
+            f[..., 1] = rho * c * c * q * P["rotational_coefficient"][:, None] * side * eta[..., 3]
             F += np.concatenate([f, np.cross(r_ac, f)], -1)
         return F
 
     def sweep(self, q, eta_o, t):
         """(M_plus summed over wings [B,6,6], F_plus summed [B,6]) at the stage state (eqs 1-4, 17-19, 24-26, 11-12)."""
         P, B, N = self.P, self.m.batch, self.m.nodes
-        w = P[L.OMEGA]
+        w = P["omega"]
         R_o = quat_to_rot(q)
-        g = P[L.GRAVITY_X:L.GRAVITY_X + 3].T
-        wind = P[L.WIND_X:L.WIND_X + 3].T
-        r, rd, rdd = law(P, L.LAW_FLAP, w, t)
-        hx = np.stack(law(P, L.LAW_TORSION, w, t))  # [3, B]
-        pl = np.stack(law(P, L.LAW_PITCH, w, t))
+        g = P["gravity"]
+        wind = P["wind"]
+        r, rd, rdd = law(self.m.laws["flap"], w, t)
+        hx = np.stack(law(self.m.laws["torsion"], w, t))  # [3, B]
+        pl = np.stack(law(self.m.laws["pitch"], w, t))
         Mp, Fp = np.zeros((B, 6, 6)), np.zeros((B, 6))
         for wi in range(2):
             R_oj = self.mount[:, wi] @ rotz(r)
@@ -242,13 +243,13 @@ class NumpyMoth:
     def accel(self, q, eta, t):
         Mp, Fp = self.sweep(q, eta, t)
         R = quat_to_rot(q)
-        g = self.P[L.GRAVITY_X:L.GRAVITY_X + 3].T
+        g = self.P["gravity"]
         Fext = mv(self.Mo, np.concatenate([mv(np.swapaxes(R, -1, -2), g), 0 * g], -1))
         Fgyr = -coad(eta, mv(self.Mo, eta))
         return np.linalg.solve(self.Mo + Mp, (Fext - Fgyr + Fp)[..., None])[..., 0]
 
     def step(self, p, q, eta, t):
-        h = self.P[L.DT]
+        h = self.P["dt"]
 
         def f(q, eta, t):
             W = eta[:, 3:]

@@ -40,7 +40,7 @@ import types
 import numpy as np
 import warp as wp
 
-from . import layout as L
+from .data import AeroTerms, Coefficients
 from .spatial import spatial
 
 
@@ -62,18 +62,20 @@ def aerodynamics(S):
     off_l = 7.20 * math.pi / 180.0
     off_d = 9.82 * math.pi / 180.0
     band = S(LIFT_TIE_BAND[S])
+    DICKINSON, SINUSOIDAL, WANG = int(Coefficients.DICKINSON), int(Coefficients.SINUSOIDAL), int(Coefficients.WANG)
+    STAT, ROT, ADD = int(AeroTerms.STATIONARY), int(AeroTerms.ROTATIONAL), int(AeroTerms.ADDED_MASS)
     two_pi = 2.0 * math.pi  # computed here: Warp evaluates S(2.0 * math.pi) inside a function in float32
 
     @wp.func
     def force_coefficients(model: int, alpha: S) -> vec2:
         """(C_L, C_D) at alpha in [0, pi/2]: Dickinson et al. 1999 fit, the sinusoidal fits, Wang et al. 2004, or the
         potential-flow flat plate without leading-edge suction (normal force 2 pi sin a: C_L = pi sin 2a, C_D = 2 pi sin^2 a)."""
-        if model == L.COEF_DICKINSON:
+        if model == DICKINSON:
             return vec2(S(0.225) + S(1.58) * wp.sin(S(2.13) * alpha - S(off_l)),
                         S(1.92) - S(1.55) * wp.cos(S(2.04) * alpha - S(off_d)))
-        if model == L.COEF_SINUSOIDAL:
+        if model == SINUSOIDAL:
             return vec2(S(1.8) * wp.sin(S(2.0) * alpha), S(1.9) - S(1.5) * wp.cos(S(2.0) * alpha))
-        if model == L.COEF_WANG:
+        if model == WANG:
             return vec2(S(1.2) * wp.sin(S(2.0) * alpha), S(1.4) - wp.cos(S(2.0) * alpha))
         sa = wp.sin(alpha)
         return vec2(S(math.pi) * wp.sin(S(2.0) * alpha), S(two_pi) * sa * sa)
@@ -95,7 +97,7 @@ def aerodynamics(S):
         q = wp.sqrt(q2)
         un = Un / q
         ua = Ua / q
-        if (terms & L.AERO_STAT) != 0:
+        if (terms & STAT) != 0:
             alpha = wp.atan2(wp.abs(Un), wp.abs(Ua))
             cl_cd = force_coefficients(model, alpha)
             eL = vec3(zero, -wp.sign(Un) * wp.abs(ua), wp.abs(un) * wp.sign(Ua))
@@ -103,7 +105,7 @@ def aerodynamics(S):
                 eL = vec3(zero, zero, zero)  # on a jump of the lift: the mean of both sides
             f = half * rho * c * q2 * (cl_cd[0] * eL - cl_cd[1] * vec3(zero, un, ua))
             fs = sp.join(f, wp.cross(r_ac, f))
-        if (terms & L.AERO_ROT) != 0:
+        if (terms & ROT) != 0:
             f = vec3(zero, rho * c * c * q * c_rot * side * eta[3], zero)
             fr = sp.join(f, wp.cross(r_ac, f))
         return fs, fr
@@ -112,7 +114,7 @@ def aerodynamics(S):
     def added_mass(terms: int, rho: S, c: S, side: S) -> mat66:
         """Flat-plate 2-D added-mass matrix per unit span at P: m22 b b^T + m66 e_s e_s^T."""
         Ma = mat66()
-        if (terms & L.AERO_ADD) == 0 or rho == zero:
+        if (terms & ADD) == 0 or rho == zero:
             return Ma
         pi = S(math.pi)
         m22 = rho * pi * c * c * S(0.25)

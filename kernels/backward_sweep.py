@@ -24,6 +24,7 @@ import types
 import warp as wp
 
 from .aerodynamics import aerodynamics
+from .data import device_types
 from .spatial import kernel_module, spatial
 
 
@@ -32,6 +33,8 @@ def backward_sweep(S):
     sp = spatial(S)
     MOD = kernel_module(S)
     aero = aerodynamics(S)
+    D = device_types(S)
+    Model, SweepOutput, Observation, InternalWrench = D.Model, D.SweepOutput, D.Observation, D.InternalWrench
     vec3, vec4, vec6, mat33, mat66 = sp.vec3, sp.vec4, sp.vec6, sp.mat33, sp.mat66
     zero = S(0.0)
     half = S(0.5)
@@ -44,19 +47,29 @@ def backward_sweep(S):
 
     @wp.kernel(module=MOD)
     def wing_internal_wrench(
-        n_nodes: int, params_span: wp.array(dtype=S),
-        etadot_joint: wp.array2d(dtype=vec6),
-        node_R: wp.array3d(dtype=mat33), node_p: wp.array3d(dtype=vec3), node_eta: wp.array3d(dtype=vec6),
-        node_zeta: wp.array3d(dtype=vec6), node_F: wp.array3d(dtype=vec6), node_M: wp.array3d(dtype=mat66),
-        node_Ma: wp.array3d(dtype=mat66), node_Fav: wp.array3d(dtype=vec6), node_xidot: wp.array3d(dtype=vec3), wing_energy: wp.array2d(dtype=vec4),
-        Lam: wp.array3d(dtype=vec6), Lam_root: wp.array2d(dtype=vec6), add_root: wp.array2d(dtype=vec6),
-        power_root: wp.array2d(dtype=vec4),
+        # model
+        model: Model,
+        # state in: the observation sweep (node storage) and the observation (eta_dot_j)
+        sweep: SweepOutput, obs: Observation,
+        # output
+        out: InternalWrench,
     ):
         """Lambda at every node (eq 20 with Lambda(l) = 0, eq 23) and Lambda(0) carried to the joint frame j (eq 22);
         added-mass wrench of the wing (frame j), its power, and the actuation power of the strain field and root pitch."""
         b, w = wp.tid()
-        dX = params_span[b] / S(n_nodes - 1)
-        edj = etadot_joint[b, w]
+        n_nodes = model.nodes
+        dX = model.span[b] / S(n_nodes - 1)
+        edj = obs.joint_acceleration[b, w]
+        node_R = sweep.node_R
+        node_p = sweep.node_p
+        node_eta = sweep.node_eta
+        node_zeta = sweep.node_zeta
+        node_F = sweep.node_F
+        node_M = sweep.node_M
+        node_Ma = sweep.node_Ma
+        node_Fav = sweep.node_Fav
+        node_xidot = sweep.node_strain_rate
+        Lam = out.field
         last = n_nodes - 1
         Rn = node_R[b, w, last]
         pn = node_p[b, w, last]
@@ -92,8 +105,10 @@ def backward_sweep(S):
             Rn = Ri
             pn = pi
             f_next = f_i
-        Lam_root[b, w] = sp.wrench_to_parent(node_R[b, w, 0], node_p[b, w, 0], lam)
-        add_root[b, w] = F_add
-        power_root[b, w] = vec4(p_add, p_strain, lam[3] * wing_energy[b, w][3], zero)
+        out.root[b, w] = sp.wrench_to_parent(node_R[b, w, 0], node_p[b, w, 0], lam)
+        out.added_mass_wrench[b, w] = F_add
+        out.power_added_mass[b, w] = p_add
+        out.power_strain[b, w] = p_strain
+        out.power_pitch[b, w] = lam[3] * sweep.pitch_rate[b, w]
 
     return types.SimpleNamespace(wing_internal_wrench=wing_internal_wrench)

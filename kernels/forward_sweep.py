@@ -21,8 +21,8 @@ import types
 
 import warp as wp
 
-from . import layout as L
 from .aerodynamics import aerodynamics
+from .data import ChordShape, Profile, device_types
 from .spatial import kernel_module, spatial
 
 
@@ -31,11 +31,33 @@ def forward_sweep(S):
     sp = spatial(S)
     MOD = kernel_module(S)
     aero = aerodynamics(S)
+    D = device_types(S)
+    Model, ThoraxState, SweepOutput, HarmonicLaw = D.Model, D.ThoraxState, D.SweepOutput, D.HarmonicLaw
+    CHORD_ELLIPTIC = int(ChordShape.ELLIPTIC)
+    PROFILE_NONE, PROFILE_EXP, PROFILE_UNIFORM = int(Profile.NONE), int(Profile.EXP_SATURATING), int(Profile.UNIFORM)
     vec3, vec4, vec6, mat33, mat66 = sp.vec3, sp.vec4, sp.vec6, sp.mat33, sp.mat66
     zero = S(0.0)
     one = S(1.0)
     half = S(0.5)
     big = S(float("inf"))
+
+    @wp.func
+    def harmonic_law(law: HarmonicLaw, w: S, t: S) -> vec3:
+        """(value, d/dt, d2/dt2) of offset + sum_n cos_n cos(n w t) + sin_n sin(n w t), n = 1..3 (the scene's
+        offset + sum_n A_n sin(n w t - phi_n))."""
+        v = law.offset
+        dv = zero
+        ddv = zero
+        for n in range(1, 4):
+            an = law.cos[n - 1]
+            bn = law.sin[n - 1]
+            nw = S(float(n)) * w
+            cs = wp.cos(nw * t)
+            sn = wp.sin(nw * t)
+            v = v + an * cs + bn * sn
+            dv = dv + nw * (bn * cs - an * sn)
+            ddv = ddv - nw * nw * (an * cs + bn * sn)
+        return vec3(v, dv, ddv)
 
     @wp.func
     def elementary_rotation(GR: mat33, eta: vec6, zeta: vec6, axis: int, q: S, qd: S, qdd: S):
@@ -57,25 +79,25 @@ def forward_sweep(S):
     @wp.func
     def profile_integral(kind: int, a1: S, a2: S, xa: S, xb: S) -> S:
         """Integral over [xa, xb] of the strain profile alpha(X) (sec. VII: alpha1 (1 - exp(-alpha2 X)))."""
-        if kind == L.PROFILE_EXP_SATURATING:
+        if kind == PROFILE_EXP:
             return a1 * ((xb - xa) + (wp.exp(-a2 * xb) - wp.exp(-a2 * xa)) / a2)
-        if kind == L.PROFILE_UNIFORM:
+        if kind == PROFILE_UNIFORM:
             return a1 * (xb - xa)
         return zero
 
     @wp.func
     def profile_value(kind: int, a1: S, a2: S, x: S) -> S:
         """Strain profile alpha(X) itself (for the strain rates of the joint power)."""
-        if kind == L.PROFILE_EXP_SATURATING:
+        if kind == PROFILE_EXP:
             return a1 * (one - wp.exp(-a2 * x))
-        if kind == L.PROFILE_UNIFORM:
+        if kind == PROFILE_UNIFORM:
             return a1
         return zero
 
     @wp.func
     def chord(shape: int, cmax: S, span: S, x: S) -> S:
         """Chord c(X): elliptic c_max sqrt(1 - (2X/l - 1)^2) or uniform c_max."""
-        if shape == L.CHORD_ELLIPTIC:
+        if shape == CHORD_ELLIPTIC:
             u = S(2.0) * x / span - one
             return cmax * wp.sqrt(wp.max(one - u * u, zero))
         return cmax
@@ -104,90 +126,71 @@ def forward_sweep(S):
         return Ry * mat33(zero, one, zero, one, zero, zero, zero, zero, -one)
 
     @wp.func
-    def joint_pose(params: wp.array2d(dtype=S), b: int, w: int, r: S):
+    def joint_pose(model: Model, b: int, w: int, r: S):
         """^o g_j(r_j) of eq (1): mount rotation times rotation r about the joint axis a_j, root position P_j."""
         mirror = one
         if w == 1:
             mirror = -one
-        R = wing_mount(w, params[L.STROKE_PLANE, b]) * sp.rot_axis(2, r)
-        P = vec3(params[L.ROOT_X, b], mirror * params[L.ROOT_X + 1, b], params[L.ROOT_X + 2, b])
+        R = wing_mount(w, model.stroke_plane[b]) * sp.rot_axis(2, r)
+        P0 = model.root_position[b]
+        P = vec3(P0[0], mirror * P0[1], P0[2])
         return R, P
 
     @wp.kernel(module=MOD)
     def wing_forward_sweep(
-        params: wp.array2d(dtype=S),
-        n_nodes: int,
-        chord_shape: int,
-        kind_x: int,
-        kind_y: int,
-        kind_z: int,
-        coef_model: int,
-        aero_terms: int,
-        store: int,
-        p_o: wp.array(dtype=vec3),
-        q_o: wp.array(dtype=vec4),
-        eta_o: wp.array(dtype=vec6),
-        time: wp.array(dtype=S),
-        # outputs per (instance, wing)
-        M_plus: wp.array2d(dtype=mat66),
-        F_plus: wp.array2d(dtype=vec6),
-        M_root: wp.array2d(dtype=mat66),
-        B_root: wp.array2d(dtype=vec6),
-        zeta_root: wp.array2d(dtype=vec6),
-        H_thorax: wp.array2d(dtype=vec6),
-        Hf_thorax: wp.array2d(dtype=vec6),
-        C_thorax: wp.array2d(dtype=vec4),
-        aero_root: wp.array3d(dtype=vec6),
-        wing_energy: wp.array2d(dtype=vec4),
-        node_speed_max: wp.array2d(dtype=S),
-        # per-node storage (store == 1)
-        node_R: wp.array3d(dtype=mat33),
-        node_p: wp.array3d(dtype=vec3),
-        node_eta: wp.array3d(dtype=vec6),
-        node_zeta: wp.array3d(dtype=vec6),
-        node_F: wp.array3d(dtype=vec6),
-        node_M: wp.array3d(dtype=mat66),
-        node_Ma: wp.array3d(dtype=mat66),
-        node_Fav: wp.array3d(dtype=vec6),
-        node_xidot: wp.array3d(dtype=vec3),
+        # model
+        model: Model,
+        store_nodes: int,
+        # state in
+        state: ThoraxState,
+        # outputs
+        out: SweepOutput,
     ):
         """Eqs (1)-(4), (17)-(19), (24)-(26) for one wing; transports M_j and F_j-terms to the thorax for (11)-(12)."""
         b, w = wp.tid()
-        t = time[b]
-        omega = params[L.OMEGA, b]
+        t = state.t[b]
+        omega = model.omega[b]
+        n_nodes = model.nodes
+        kind_x = model.torsion_profile
+        kind_y = model.bend_y_profile
+        kind_z = model.bend_z_profile
         mirror = one
         side = -one  # membrane along -a (right wing) / +a (left wing): both hang below the leading edge at rest
         if w == 1:
             mirror = -one
             side = one
         # --- joint, eqs (1)-(4)
-        rl = sp.harmonic_law(params, L.LAW_FLAP, b, omega, t)
-        R_oj, P_oj = joint_pose(params, b, w, rl[0])
+        rl = harmonic_law(model.flap[b], omega, t)
+        R_oj, P_oj = joint_pose(model, b, w, rl[0])
         Az = sp.join(vec3(zero, zero, zero), vec3(zero, zero, one))
-        eta_j = sp.twist_to_child(R_oj, P_oj, eta_o[b]) + rl[1] * Az
+        eta_j = sp.twist_to_child(R_oj, P_oj, state.eta[b]) + rl[1] * Az
         zeta_j = sp.ad(eta_j, rl[1] * Az) + rl[2] * Az
-        R_o = sp.quat_to_rot(q_o[b])
+        R_o = sp.quat_to_rot(state.q[b])
         R_wj = R_o * R_oj
-        g_vec = vec3(params[L.GRAVITY_X, b], params[L.GRAVITY_X + 1, b], params[L.GRAVITY_X + 2, b])
-        g_j = wp.transpose(R_wj) * g_vec  # gravity in frame j
+        g_j = wp.transpose(R_wj) * model.gravity[b]  # gravity in frame j
         # --- wing geometry
-        span = params[L.SPAN, b]
+        span = model.span[b]
         dX = span / S(n_nodes - 1)
-        mw = params[L.WING_MASS, b]
-        mu = mw * params[L.LE_FRACTION, b] / span
-        sigma = mw * (one - params[L.LE_FRACTION, b]) / params[L.MEMBRANE_AREA, b]
-        rle = params[L.LE_RADIUS, b]
-        cmax = params[L.CHORD_MAX, b]
-        rho = params[L.AIR_DENSITY, b]
-        x_ac = params[L.AC_FRACTION, b]
-        c_rot = params[L.C_ROT, b]
-        wind = vec3(params[L.WIND_X, b], params[L.WIND_X + 1, b], params[L.WIND_X + 2, b])
-        wind_j = wp.transpose(R_wj) * wind  # wind in frame j
-        hx = sp.harmonic_law(params, L.LAW_TORSION, b, omega, t) * mirror
-        hy = sp.harmonic_law(params, L.LAW_BEND_Y, b, omega, t) * mirror
-        hz = sp.harmonic_law(params, L.LAW_BEND_Z, b, omega, t)
+        mw = model.wing_mass[b]
+        mu = mw * model.leading_edge_mass_fraction[b] / span
+        sigma = mw * (one - model.leading_edge_mass_fraction[b]) / model.membrane_area[b]
+        rle = model.leading_edge_radius[b]
+        cmax = model.chord_max[b]
+        rho = model.air_density[b]
+        x_ac = model.center_chord_fraction[b]
+        c_rot = model.rotational_coefficient[b]
+        wind_j = wp.transpose(R_wj) * model.wind[b]  # wind in frame j
+        ax1 = model.torsion_alpha1[b]
+        ax2 = model.torsion_alpha2[b]
+        ay1 = model.bend_y_alpha1[b]
+        ay2 = model.bend_y_alpha2[b]
+        az1 = model.bend_z_alpha1[b]
+        az2 = model.bend_z_alpha2[b]
+        hx = harmonic_law(model.torsion[b], omega, t) * mirror
+        hy = harmonic_law(model.bend_y[b], omega, t) * mirror
+        hz = harmonic_law(model.bend_z[b], omega, t)
         # --- root pitch (feathering) factor, then node 0
-        pl = sp.harmonic_law(params, L.LAW_PITCH, b, omega, t) * mirror
+        pl = harmonic_law(model.pitch[b], omega, t) * mirror
         GR = mat33(one, zero, zero, zero, one, zero, zero, zero, one)
         Gp = vec3(zero, zero, zero)
         eta = eta_j
@@ -209,17 +212,17 @@ def forward_sweep(S):
             x = S(float(i)) * dX
             if i > 0:
                 xa = x - dX
-                px = profile_integral(kind_x, params[L.PROFILE, b], params[L.PROFILE + 1, b], xa, x)
+                px = profile_integral(kind_x, ax1, ax2, xa, x)
                 Gp, eta, zeta = elementary_translation(GR, Gp, eta, zeta, half * dX)
-                if kind_y != L.PROFILE_NONE or kind_z != L.PROFILE_NONE:
-                    py = profile_integral(kind_y, params[L.PROFILE + 2, b], params[L.PROFILE + 3, b], xa, x)
-                    pz = profile_integral(kind_z, params[L.PROFILE + 4, b], params[L.PROFILE + 5, b], xa, x)
+                if kind_y != PROFILE_NONE or kind_z != PROFILE_NONE:
+                    py = profile_integral(kind_y, ay1, ay2, xa, x)
+                    pz = profile_integral(kind_z, az1, az2, xa, x)
                     GR, eta, zeta = elementary_rotation(GR, eta, zeta, 0, half * px * hx[0], half * px * hx[1], half * px * hx[2])
                     GR, eta, zeta = elementary_rotation(GR, eta, zeta, 1, half * py * hy[0], half * py * hy[1], half * py * hy[2])
                     GR, eta, zeta = elementary_rotation(GR, eta, zeta, 2, pz * hz[0], pz * hz[1], pz * hz[2])
                     GR, eta, zeta = elementary_rotation(GR, eta, zeta, 1, half * py * hy[0], half * py * hy[1], half * py * hy[2])
                     GR, eta, zeta = elementary_rotation(GR, eta, zeta, 0, half * px * hx[0], half * px * hx[1], half * px * hx[2])
-                elif kind_x != L.PROFILE_NONE:
+                elif kind_x != PROFILE_NONE:
                     # torsion alone: the two half rotations about s are one exp(q_x A_s) (same one-parameter subgroup)
                     GR, eta, zeta = elementary_rotation(GR, eta, zeta, 0, px * hx[0], px * hx[1], px * hx[2])
                 Gp, eta, zeta = elementary_translation(GR, Gp, eta, zeta, half * dX)
@@ -229,9 +232,9 @@ def forward_sweep(S):
             weight = dX
             if i == 0 or i == n_nodes - 1:
                 weight = half * dX
-            c = chord(chord_shape, cmax, span, x)
+            c = chord(model.chord_shape, cmax, span, x)
             Ms = section_inertia(mu, rle, sigma, c, side)
-            Ma = aero.added_mass(aero_terms, rho, c, side)
+            Ma = aero.added_mass(model.aero_terms, rho, c, side)
             Mu = Ms + Ma  # structural + added mass (its eta_dot part enters M_j; its velocity part is in F-bar)
             # external wrench density: gravity (eq 25 integrand) + stationary and rotational aerodynamics (eq 27)
             GRt = wp.transpose(GR)
@@ -239,13 +242,13 @@ def forward_sweep(S):
             m_u, ms_u = section_mass(mu, sigma, c, side)
             Fgrav = sp.join(m_u * g_node, wp.cross(ms_u, g_node))  # = M_s (g, 0)
             w_l = GRt * wind_j
-            fs, fr = aero.section_wrench(aero_terms, coef_model, rho, c, side, x_ac, c_rot, eta, w_l)
+            fs, fr = aero.section_wrench(model.aero_terms, model.coefficients, rho, c, side, x_ac, c_rot, eta, w_l)
             fav = aero.added_mass_velocity_force(Ma, eta, w_l)
             Fbar = Fgrav + fs + fr + fav
             Mj = Mj + weight * sp.congruence_pose(GR, Gp, Mu)
             # F_gyr,j - F_ext,j accumulated together (26) - (25): one transport per node
             Bsum = Bsum + weight * sp.wrench_to_parent(GR, Gp, Mu * zeta - sp.coad(eta, Ms * eta) - Fbar)
-            if store == 1:
+            if store_nodes == 1:
                 h = Ms * eta  # structural momentum
                 Hj = Hj + weight * sp.wrench_to_parent(GR, Gp, h)
                 # impulse of the fluid (Kirchhoff): M_add times the twist relative to the air
@@ -255,36 +258,39 @@ def forward_sweep(S):
                 kinetic = kinetic + weight * half * wp.dot(eta, h)
                 p_stat = p_stat + weight * wp.dot(fs, eta)
                 p_rot = p_rot + weight * wp.dot(fr, eta)
-                node_Ma[b, w, i] = Ma
-                node_Fav[b, w, i] = fav
-                node_xidot[b, w, i] = vec3(
-                    profile_value(kind_x, params[L.PROFILE, b], params[L.PROFILE + 1, b], x) * hx[1],
-                    profile_value(kind_y, params[L.PROFILE + 2, b], params[L.PROFILE + 3, b], x) * hy[1],
-                    profile_value(kind_z, params[L.PROFILE + 4, b], params[L.PROFILE + 5, b], x) * hz[1])
+                out.node_Ma[b, w, i] = Ma
+                out.node_Fav[b, w, i] = fav
+                out.node_strain_rate[b, w, i] = vec3(profile_value(kind_x, ax1, ax2, x) * hx[1],
+                                                     profile_value(kind_y, ay1, ay2, x) * hy[1],
+                                                     profile_value(kind_z, az1, az2, x) * hz[1])
                 mass = mass + weight * m_u
                 first = first + weight * (m_u * Gp + GR * ms_u)
-                node_R[b, w, i] = GR
-                node_p[b, w, i] = Gp
-                node_eta[b, w, i] = eta
-                node_zeta[b, w, i] = zeta
-                node_F[b, w, i] = Fbar
-                node_M[b, w, i] = Mu
+                out.node_R[b, w, i] = GR
+                out.node_p[b, w, i] = Gp
+                out.node_eta[b, w, i] = eta
+                out.node_zeta[b, w, i] = zeta
+                out.node_F[b, w, i] = Fbar
+                out.node_M[b, w, i] = Mu
         # --- transport to the thorax frame, eqs (11)-(12)
-        M_plus[b, w] = sp.congruence_pose(R_oj, P_oj, Mj)
-        node_speed_max[b, w] = speed
-        F_plus[b, w] = sp.wrench_to_parent(R_oj, P_oj, -Bsum - Mj * zeta_j)
-        if store == 1:
-            M_root[b, w] = Mj
-            B_root[b, w] = Bsum
-            zeta_root[b, w] = zeta_j
-            H_thorax[b, w] = sp.wrench_to_parent(R_oj, P_oj, Hj)
-            Hf_thorax[b, w] = sp.wrench_to_parent(R_oj, P_oj, Hfj)
-            com = P_oj + R_oj * (first / mass)
-            C_thorax[b, w] = vec4(mass, com[0], com[1], com[2])
-            aero_root[b, w, 0] = Faero_stat
-            aero_root[b, w, 1] = Faero_rot
-            wing_energy[b, w] = vec4(kinetic, p_stat, p_rot, pl[1])
+        out.M_plus[b, w] = sp.congruence_pose(R_oj, P_oj, Mj)
+        out.node_speed_max[b, w] = speed
+        out.F_plus[b, w] = sp.wrench_to_parent(R_oj, P_oj, -Bsum - Mj * zeta_j)
+        if store_nodes == 1:
+            out.M_root[b, w] = Mj
+            out.B_root[b, w] = Bsum
+            out.zeta_root[b, w] = zeta_j
+            out.momentum[b, w] = sp.wrench_to_parent(R_oj, P_oj, Hj)
+            out.fluid_impulse[b, w] = sp.wrench_to_parent(R_oj, P_oj, Hfj)
+            out.mass[b, w] = mass
+            out.com[b, w] = P_oj + R_oj * (first / mass)
+            out.aero_stationary[b, w] = Faero_stat
+            out.aero_rotational[b, w] = Faero_rot
+            out.kinetic_energy[b, w] = kinetic
+            out.power_stationary[b, w] = p_stat
+            out.power_rotational[b, w] = p_rot
+            out.pitch_rate[b, w] = pl[1]
 
     ns = types.SimpleNamespace(wing_forward_sweep=wing_forward_sweep, joint_pose=joint_pose, chord=chord,
-                               section_inertia=section_inertia, elementary_rotation=elementary_rotation)
+                               section_inertia=section_inertia, elementary_rotation=elementary_rotation,
+                               harmonic_law=harmonic_law)
     return ns

@@ -10,9 +10,9 @@ import types
 
 import warp as wp
 
+from .data import device_types
 from .spatial import kernel_module, spatial
 
-N_ACC = 10  # sum w, lift, F_x, F_y, P_air_to_wing, P_mech, max |tau|, max |Lambda_s|, max |Lambda_n|, max |Lambda_a|
 
 
 @functools.lru_cache(maxsize=None)
@@ -21,6 +21,9 @@ def metrics(S):
     MOD = kernel_module(S)
     vec3, vec4, vec6, mat33 = sp.vec3, sp.vec4, sp.vec6, sp.mat33
     zero = S(0.0)
+    D = device_types(S)
+    Model, ThoraxState, SweepOutput, Observation, InternalWrench, MetricSums = D.Model, D.ThoraxState, D.SweepOutput, \
+        D.Observation, D.InternalWrench, D.MetricSums
 
     @wp.func
     def max_keep_nonfinite(a: S, x: S) -> S:
@@ -33,44 +36,45 @@ def metrics(S):
 
     @wp.kernel(module=MOD)
     def accumulate_metrics(
-        n_nodes: int, weight: S,
-        q_o: wp.array(dtype=vec4), joint_R: wp.array2d(dtype=mat33), joint: wp.array2d(dtype=vec4),
-        aero_root: wp.array3d(dtype=vec6), add_root: wp.array2d(dtype=vec6), wing_energy: wp.array2d(dtype=vec4),
-        power_root: wp.array2d(dtype=vec4), Lam: wp.array3d(dtype=vec6), acc: wp.array2d(dtype=S),
+        # model
+        model: Model, weight: S,
+        # state in: the observed state, its sweep, observation and internal wrench
+        state: ThoraxState, sweep: SweepOutput, obs: Observation, lam: InternalWrench,
+        # output (accumulated in place: diagnostics, not part of the differentiable step)
+        acc: MetricSums,
     ):
-        """acc[b] += w (1, lift, F_x, F_y, P_aero, P_mech); acc[b, 6..9] = running max of |tau_j|, |Lambda_s, n, a|."""
+        """acc += w (1, lift, F_x, F_y, P_air_to_wings, P_mech); running maxima of |tau_j|, |Lambda_s, n, a|."""
         b = wp.tid()
-        R_o = sp.quat_to_rot(q_o[b])
+        R_o = sp.quat_to_rot(state.q[b])
         F = vec3(zero, zero, zero)
         p_air = zero
         p_mech = zero
         tau = zero
-        lam = zero
+        lam_s = zero
         lam_n = zero
         lam_a = zero
         for w in range(2):
-            f_j = sp.lin(aero_root[b, w, 0]) + sp.lin(aero_root[b, w, 1]) + sp.lin(add_root[b, w])
-            F = F + R_o * (joint_R[b, w] * f_j)
-            we = wing_energy[b, w]
-            pr = power_root[b, w]
-            jt = joint[b, w]
-            p_air = p_air + we[1] + we[2] + pr[0]
-            p_mech = p_mech + jt[3] * jt[1] + pr[1] + pr[2]
-            tau = max_keep_nonfinite(tau, wp.abs(jt[3]))
-            for i in range(n_nodes):
-                L6 = Lam[b, w, i]
-                lam = max_keep_nonfinite(lam, wp.abs(L6[3]))
+            f_j = sp.lin(sweep.aero_stationary[b, w]) + sp.lin(sweep.aero_rotational[b, w]) \
+                + sp.lin(lam.added_mass_wrench[b, w])
+            F = F + R_o * (obs.joint_R[b, w] * f_j)
+            p_air = p_air + sweep.power_stationary[b, w] + sweep.power_rotational[b, w] + lam.power_added_mass[b, w]
+            p_mech = p_mech + obs.joint_torque[b, w] * obs.joint_rate[b, w] + lam.power_strain[b, w] \
+                + lam.power_pitch[b, w]
+            tau = max_keep_nonfinite(tau, wp.abs(obs.joint_torque[b, w]))
+            for i in range(model.nodes):
+                L6 = lam.field[b, w, i]
+                lam_s = max_keep_nonfinite(lam_s, wp.abs(L6[3]))
                 lam_n = max_keep_nonfinite(lam_n, wp.abs(L6[4]))
                 lam_a = max_keep_nonfinite(lam_a, wp.abs(L6[5]))
-        acc[b, 0] = acc[b, 0] + weight
-        acc[b, 1] = acc[b, 1] + weight * F[2]
-        acc[b, 2] = acc[b, 2] + weight * F[0]
-        acc[b, 3] = acc[b, 3] + weight * F[1]
-        acc[b, 4] = acc[b, 4] + weight * p_air
-        acc[b, 5] = acc[b, 5] + weight * p_mech
-        acc[b, 6] = max_keep_nonfinite(acc[b, 6], tau)
-        acc[b, 7] = max_keep_nonfinite(acc[b, 7], lam)
-        acc[b, 8] = max_keep_nonfinite(acc[b, 8], lam_n)
-        acc[b, 9] = max_keep_nonfinite(acc[b, 9], lam_a)
+        acc.weight[b] = acc.weight[b] + weight
+        acc.lift[b] = acc.lift[b] + weight * F[2]
+        acc.force_x[b] = acc.force_x[b] + weight * F[0]
+        acc.force_y[b] = acc.force_y[b] + weight * F[1]
+        acc.power_air_to_wings[b] = acc.power_air_to_wings[b] + weight * p_air
+        acc.power_mechanical[b] = acc.power_mechanical[b] + weight * p_mech
+        acc.peak_flapping_torque[b] = max_keep_nonfinite(acc.peak_flapping_torque[b], tau)
+        acc.peak_torsion_torque[b] = max_keep_nonfinite(acc.peak_torsion_torque[b], lam_s)
+        acc.peak_bending_n_torque[b] = max_keep_nonfinite(acc.peak_bending_n_torque[b], lam_n)
+        acc.peak_bending_a_torque[b] = max_keep_nonfinite(acc.peak_bending_a_torque[b], lam_a)
 
     return types.SimpleNamespace(accumulate_metrics=accumulate_metrics)

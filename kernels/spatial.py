@@ -19,8 +19,12 @@ import warp as wp
 
 
 def kernel_module(S):
-    """The one Warp module holding every warpmoth kernel of scalar type S (one compile per precision and device)."""
-    return wp.get_module(f"warpmoth_kernels_{S.__name__}")
+    """The one Warp module holding every forward warpmoth kernel of scalar type S (one compile per precision and
+    device).  Its adjoints are not compiled (``enable_backward = False``): nothing differentiates the forward path,
+    and skipping them cuts the cold start; a differentiable build gets a module of its own."""
+    mod = wp.get_module(f"warpmoth_kernels_{S.__name__}")
+    mod.options["enable_backward"] = False
+    return mod
 
 
 def scalar_types(S):
@@ -245,23 +249,6 @@ def spatial(S):
                     h * (q[0] * W[0] + q[2] * W[2] - q[3] * W[1]),
                     h * (q[0] * W[1] + q[3] * W[0] - q[1] * W[2]),
                     h * (q[0] * W[2] + q[1] * W[1] - q[2] * W[0]))
-
-    @wp.func
-    def harmonic_law(c: wp.array2d(dtype=S), base: int, b: int, w: S, t: S) -> vec3:
-        """(value, d/dt, d2/dt2) of offset + sum_n a_n cos(n w t) + b_n sin(n w t), n = 1..3 (rows base..base+6)."""
-        v = c[base, b]
-        dv = zero
-        ddv = zero
-        for n in range(1, 4):
-            an = c[base + n, b]
-            bn = c[base + 3 + n, b]
-            nw = S(float(n)) * w
-            cs = wp.cos(nw * t)
-            sn = wp.sin(nw * t)
-            v = v + an * cs + bn * sn
-            dv = dv + nw * (bn * cs - an * sn)
-            ddv = ddv - nw * nw * (an * cs + bn * sn)
-        return vec3(v, dv, ddv)
 
     ns = types.SimpleNamespace(**{k: v for k, v in locals().items() if isinstance(v, wp.Function)})
     ns.vec3, ns.vec4, ns.vec6, ns.mat33, ns.mat66, ns.S = vec3, vec4, vec6, mat33, mat66, S

@@ -66,7 +66,9 @@ def test_interrupted_run_resumes_from_checkpoint(hawkmoth, tmp_path):
     other = warpmoth.Simulator(hawkmoth, batch=2, params={"kinematics.flap.amplitude_deg": np.array([50.0, 66.0])})
     import pytest
 
-    with pytest.raises(warpmoth.SceneError, match="different run"):
+    from warpmoth.errors import CheckpointError
+
+    with pytest.raises(CheckpointError, match="different run"):
         other.run(periods=1, record_every=10, snapshots=3, checkpoint=ck)
     sim2 = warpmoth.Simulator(hawkmoth, batch=2, params=params)
     res = sim2.run(periods=1, record_every=10, snapshots=3, checkpoint=ck)

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 import warpmoth
-from warpmoth.kernels import layout as L
 
 from helpers import set_state
 
@@ -109,7 +108,7 @@ def test_pitching_plate_gives_the_thin_airfoil_circulation_force(hawkmoth, x_ac)
         "aerodynamics.coefficients": "thin_airfoil", "aerodynamics.added_mass": False,
         "aerodynamics.center_chord_fraction": x_ac, "numerics.nodes": 5, "numerics.steps_per_period": 4})
     sim = warpmoth.Simulator(sc)
-    assert sim.model.params[L.C_ROT][0] == pytest.approx(np.pi * (0.75 - x_ac), rel=1e-15)
+    assert sim.model.arrays["rotational_coefficient"][0] == pytest.approx(np.pi * (0.75 - x_ac), rel=1e-15)
     res = sim.run(periods=0.25)
     F = res.aero_force[0, 0, 0, :2].sum(0)  # right wing, stationary + rotational, world axes, t = 0
     s = np.array([0.0, -1.0, 0.0])  # right wing span axis at r = 0
@@ -130,9 +129,9 @@ def test_pitching_plate_gives_the_thin_airfoil_circulation_force(hawkmoth, x_ac)
 def test_rotational_coefficient_number_overrides_auto(hawkmoth):
     sim = warpmoth.Simulator(hawkmoth.with_overrides({"aerodynamics.rotational_coefficient": 1.55}), batch=2,
                              params={"aerodynamics.center_chord_fraction": [0.1, 0.4]})
-    np.testing.assert_array_equal(sim.model.params[L.C_ROT], [1.55, 1.55])
+    np.testing.assert_array_equal(sim.model.arrays["rotational_coefficient"], [1.55, 1.55])
     sim = warpmoth.Simulator(hawkmoth, batch=2, params={"aerodynamics.center_chord_fraction": [0.1, 0.4]})
-    np.testing.assert_allclose(sim.model.params[L.C_ROT], np.pi * (0.75 - np.array([0.1, 0.4])), rtol=1e-15)
+    np.testing.assert_allclose(sim.model.arrays["rotational_coefficient"], np.pi * (0.75 - np.array([0.1, 0.4])), rtol=1e-15)
 
 
 def test_tethered_means_zero_in_phase_and_independent_of_time_rounding(hawkmoth):

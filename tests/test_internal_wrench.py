@@ -27,11 +27,11 @@ def test_closure_root_wrench_equals_F_j_of_eq22(hawkmoth):
                 sim.step(state, nxt)
                 state, nxt = nxt, state
             o = sim.observe(state, internal_wrench=True)
-            Fj, lam0 = o["F_joint"][0], o["internal_wrench_root"][0]
+            Fj, lam0 = o.reaction_wrench[0], o.internal_wrench_root[0]
             scale = np.abs(Fj).max()
             assert scale > 1e-6
             np.testing.assert_allclose(lam0, Fj, atol=tol * scale)
-            np.testing.assert_array_equal(o["internal_wrench"][0, :, -1], 0.0)  # (23)
+            np.testing.assert_array_equal(o.internal_wrench[0, :, -1], 0.0)  # (23)
 
 
 def test_static_wing_in_gravity_matches_closed_form(hawkmoth):
@@ -47,7 +47,7 @@ def test_static_wing_in_gravity_matches_closed_form(hawkmoth):
     obs = sim.observe(set_state(sim, [0, 0, 0], [1, 0, 0, 0], np.zeros(6), 0.0))
     X = sim.model.node_positions()[0]
     for wing, side in ((0, -1.0), (1, 1.0)):
-        Rj = obs["joint_R"][0, wing]
+        Rj = obs.joint_R[0, wing]
         gl = Rj.T @ g  # gravity in the (straight) wing frame
         for i, x in enumerate(X):
             m_out = (mu + sigma * c) * (l - x)
@@ -55,7 +55,7 @@ def test_static_wing_in_gravity_matches_closed_form(hawkmoth):
             r = np.array([(l - x) / 2, 0.0, side * (sigma * c * c / 2) * (l - x) / m_out])
             f = -m_out * gl
             mom = np.cross(r, f)
-            lam = o["internal_wrench"][0, wing, i]
+            lam = o.internal_wrench[0, wing, i]
             np.testing.assert_allclose(lam, np.r_[f, mom], atol=1e-14 + 1e-10 * np.abs(np.r_[f, mom]).max())
 
 
@@ -66,7 +66,7 @@ def test_lambda_field_converges_at_second_order(hawkmoth):
     for n in (9, 17, 33, 65):
         sc = hawkmoth.with_overrides({"thorax.mode": "tethered", "wing.chord.shape": "uniform", "numerics.nodes": n})
         _, o = _lambda(sc, 0.0071)
-        lam = o["internal_wrench"][0, 0]
+        lam = o.internal_wrench[0, 0]
         vals.append(np.r_[lam[(n - 1) // 2], lam[0]])
     vals = np.array(vals)
     d = np.abs(np.diff(vals, axis=0)).max(axis=1)

@@ -31,11 +31,11 @@ def test_torsion_only_matches_closed_form(hawkmoth):
         X = nk["x"][0]
         theta = a1 * (X - (1 - np.exp(-a2 * X)) / a2) * np.sin(w * t - phi)
         for wing, sign in ((0, 1.0), (1, -1.0)):  # the left wing mirrors the right: rotation about its s by -theta
-            Rj = obs["joint_R"][0, wing]
+            Rj = obs.joint_R[0, wing]
             for i, x in enumerate(X):
                 Rrel = Rj.T @ nk["R"][0, wing, i]
                 np.testing.assert_allclose(Rrel, _rx(sign * theta[i]), atol=1e-12)
-                np.testing.assert_allclose(Rj.T @ (nk["p"][0, wing, i] - obs["joint_P"][0, wing]), [x, 0, 0], atol=1e-14)
+                np.testing.assert_allclose(Rj.T @ (nk["p"][0, wing, i] - obs.joint_P[0, wing]), [x, 0, 0], atol=1e-14)
 
 
 def _scene_general(hawkmoth, nodes=9):
@@ -89,7 +89,7 @@ def test_bent_twisted_wing_converges_to_exponential_at_second_order(hawkmoth, wi
         st = set_state(sim, [0, 0, 0], [1, 0, 0, 0], np.zeros(6), 0.0)
         nk = sim.node_kinematics(st)
         obs = sim.observe(st)
-        Rj, Pj = obs["joint_R"][0, wing], obs["joint_P"][0, wing]
+        Rj, Pj = obs.joint_R[0, wing], obs.joint_P[0, wing]
         l = sc["wing.span"]
         ref = expm_twist(l * np.array([1, 0, 0, sign * Kx, 0, Kz]))
         got = np.linalg.inv(_pose(Rj, Pj)) @ _pose(nk["R"][0, wing, -1], nk["p"][0, wing, -1])

@@ -12,6 +12,7 @@ try:
 except ImportError:  # pragma: no cover
     click = None
 
+from .checkpoint import RunCheckpoint
 from .scene import SceneError, load_scene, parse_override
 
 
@@ -69,8 +70,9 @@ if click is not None:
                 record_every = max(1, int(round(1.0 / (fps * float(sim.model.dt[nodes[0]])))))
         outdir = Path(out)
         outdir.mkdir(parents=True, exist_ok=True)
+        ck = outdir / "checkpoint"
         res = sim.run(periods=periods, record_every=record_every, snapshots=snapshots or None, progress=not quiet,
-                      record_nodes=nodes, checkpoint=outdir / "checkpoint.npz")
+                      record_nodes=nodes, checkpoint=ck, keep_checkpoint=True)
         if getattr(sim, "resumed_from_step", None):
             click.echo(f"resumed from the checkpoint at step {sim.resumed_from_step}")
         if usd:
@@ -92,6 +94,7 @@ if click is not None:
             tres = Simulator(tsc, batch=batch, device=device).run(periods=periods, record_every=record_every)
             summary["tethered"] = tres.aero_summary()
         (outdir / "summary.json").write_text(json.dumps(summary, indent=2))
+        RunCheckpoint(ck, "").remove_folder()  # only now: every output is written
         click.echo(f"wrote {outdir / 'summary.json'} and {outdir / 'trajectory.npz'} "
                    f"({res.time.shape[0]} records x {batch} instances, {res.wall_time:.2f} s)")
 

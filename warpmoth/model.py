@@ -1,8 +1,9 @@
 """Batched model: per-instance parameter arrays with a leading batch dimension (MJWarp style).
 
-:func:`pack_parameters` turns a validated :class:`~warpmoth.scene.Scene` plus optional per-instance
-arrays into the ``params[NPARAM, B]`` array the kernels read (rows = parameters, see
-``warpmoth.kernels.layout``).  Everything is validated here, on the host, before any kernel runs.
+:class:`Model` turns a validated :class:`~warpmoth.scene.Scene` plus optional per-instance arrays into one named
+array per parameter (``Model.arrays``, ``Model.laws``: the fields of the kernels' ``Model`` struct in
+``warpmoth.kernels.data``) and the run's global switches (enums); :meth:`Model.device` puts them on a device as that
+struct, field by field by name.  Everything is validated here, on the host, before any kernel runs.
 """
 
 from __future__ import annotations
@@ -11,17 +12,19 @@ import math
 from typing import Any
 
 import numpy as np
+import warp as wp
 
-from .kernels import layout as L
 from .kernels.aerodynamics import rotational_coefficient_auto
+from .kernels.data import AeroTerms, ChordShape, Coefficients, Mode, Profile, device_types
 from .scene import MAX_HARMONICS, SCHEMA, Scene, SceneError
 
-_PROFILE = {"none": L.PROFILE_NONE, "exp_saturating": L.PROFILE_EXP_SATURATING, "uniform": L.PROFILE_UNIFORM}
-_CHORD = {"uniform": L.CHORD_UNIFORM, "elliptic": L.CHORD_ELLIPTIC}
-_MODE = {"free": L.MODE_FREE, "tethered": L.MODE_TETHERED, "prescribed": L.MODE_PRESCRIBED}
-_COEF = {"dickinson1999": L.COEF_DICKINSON, "sinusoidal": L.COEF_SINUSOIDAL, "wang2004": L.COEF_WANG,
-         "thin_airfoil": L.COEF_THIN_AIRFOIL}
+_PROFILE = {"none": Profile.NONE, "exp_saturating": Profile.EXP_SATURATING, "uniform": Profile.UNIFORM}
+_CHORD = {"uniform": ChordShape.UNIFORM, "elliptic": ChordShape.ELLIPTIC}
+_MODE = {"free": Mode.FREE, "tethered": Mode.TETHERED, "prescribed": Mode.PRESCRIBED}
+_COEF = {"dickinson1999": Coefficients.DICKINSON, "sinusoidal": Coefficients.SINUSOIDAL, "wang2004": Coefficients.WANG,
+         "thin_airfoil": Coefficients.THIN_AIRFOIL}
 STRAINS = ("kinematics.torsion", "kinematics.bending_y", "kinematics.bending_z")
+STRAIN_FIELDS = ("torsion", "bend_y", "bend_z")  # their names in the device model
 
 
 def per_instance_keys() -> list[str]:
@@ -66,18 +69,18 @@ def _check_array(key: str, arr: np.ndarray, batch: int) -> np.ndarray:
     return a
 
 
-def _law_rows(offset, amps, phases_deg, deg: bool) -> np.ndarray:
-    """Rows (offset, a1..a3, b1..b3) of offset + sum_n A_n sin(n w t - phi_n) = offset + sum a_n cos + b_n sin."""
+def _law_coefficients(offset, amps, phases_deg, deg: bool) -> dict[str, np.ndarray]:
+    """offset + sum_n A_n sin(n w t - phi_n) = offset + sum_n cos_n cos(n w t) + sin_n sin(n w t): the ``offset`` [B],
+    ``cos`` and ``sin`` [B, 3] of a harmonic law (kernels/data.py HarmonicLaw)."""
     k = (math.pi / 180.0) if deg else 1.0
     B = offset.shape[0]
-    rows = np.zeros((L.LAW_ROWS, B))
-    rows[0] = offset * k
+    cos, sin = np.zeros((B, MAX_HARMONICS)), np.zeros((B, MAX_HARMONICS))
     for n in range(amps.shape[1]):
         A = amps[:, n] * k
         ph = np.deg2rad(phases_deg[:, n])
-        rows[1 + n] = -A * np.sin(ph)
-        rows[1 + MAX_HARMONICS + n] = A * np.cos(ph)
-    return rows
+        cos[:, n] = -A * np.sin(ph)
+        sin[:, n] = A * np.cos(ph)
+    return {"offset": offset * k, "cos": cos, "sin": sin}
 
 
 def trapezoid_weights(n: int, span: np.ndarray) -> np.ndarray:
@@ -110,9 +113,13 @@ class Model:
         self.profile_kinds = tuple(_PROFILE[scene[f"{s}.profile"]] for s in STRAINS)
         self.mode = _MODE[scene["thorax.mode"]]
         self.coefficients = _COEF[scene["aerodynamics.coefficients"]]
-        self.aero_terms = (L.AERO_STAT * scene["aerodynamics.stationary"] + L.AERO_ROT * scene["aerodynamics.rotational"]
-                           + L.AERO_ADD * scene["aerodynamics.added_mass"])
-        self.zero_momentum = bool(scene["initial.zero_momentum"]) and self.mode == L.MODE_FREE
+        terms = AeroTerms(0)
+        for flag, key in ((AeroTerms.STATIONARY, "stationary"), (AeroTerms.ROTATIONAL, "rotational"),
+                          (AeroTerms.ADDED_MASS, "added_mass")):
+            if scene[f"aerodynamics.{key}"]:
+                terms |= flag
+        self.aero_terms = terms
+        self.zero_momentum = bool(scene["initial.zero_momentum"]) and self.mode == Mode.FREE
         overrides = {k: _check_array(k, v, B) for k, v in (params or {}).items()}
         self.overrides = overrides
 
@@ -123,33 +130,33 @@ class Model:
             return np.broadcast_to(v, (B,) + v.shape).copy()
 
         self.value = val
-        P = np.zeros((L.NPARAM, B))
-        P[L.THORAX_MASS] = val("thorax.mass")
-        P[L.THORAX_AX:L.THORAX_AX + 3] = val("thorax.semi_axes").T
-        P[L.SPAN] = span = val("wing.span")
-        P[L.CHORD_MAX] = cmax = val("wing.chord.max")
-        P[L.WING_MASS] = val("wing.mass")
-        P[L.LE_FRACTION] = lef = val("wing.leading_edge.mass_fraction")
-        P[L.LE_RADIUS] = val("wing.leading_edge.radius")
-        P[L.ROOT_X:L.ROOT_X + 3] = val("wing.root_position").T
-        P[L.STROKE_PLANE] = np.deg2rad(val("wing.stroke_plane_deg"))
+        A: dict[str, np.ndarray] = {}  # field of kernels/data.py Model -> [B] or [B, 3], float64
+        A["thorax_mass"] = val("thorax.mass")
+        A["thorax_semi_axes"] = val("thorax.semi_axes")
+        A["span"] = span = val("wing.span")
+        A["chord_max"] = cmax = val("wing.chord.max")
+        A["wing_mass"] = val("wing.mass")
+        A["leading_edge_mass_fraction"] = lef = val("wing.leading_edge.mass_fraction")
+        A["leading_edge_radius"] = val("wing.leading_edge.radius")
+        A["root_position"] = val("wing.root_position")
+        A["stroke_plane"] = np.deg2rad(val("wing.stroke_plane_deg"))
         f = val("kinematics.flap.frequency")
-        P[L.OMEGA] = 2.0 * np.pi * f
-        P[L.GRAVITY_X:L.GRAVITY_X + 3] = val("environment.gravity").T
-        P[L.AIR_DENSITY] = val("environment.air_density")
-        P[L.WIND_X:L.WIND_X + 3] = val("environment.wind").T
-        P[L.AC_FRACTION] = x_ac = val("aerodynamics.center_chord_fraction")
+        A["omega"] = 2.0 * np.pi * f
+        A["dt"] = 1.0 / (f * self.steps_per_period)
+        A["gravity"] = val("environment.gravity")
+        A["air_density"] = val("environment.air_density")
+        A["wind"] = val("environment.wind")
+        A["center_chord_fraction"] = x_ac = val("aerodynamics.center_chord_fraction")
         if "aerodynamics.rotational_coefficient" not in overrides and scene["aerodynamics.rotational_coefficient"] == "auto":
-            P[L.C_ROT] = rotational_coefficient_auto(x_ac)
+            A["rotational_coefficient"] = rotational_coefficient_auto(x_ac)
         else:
-            P[L.C_ROT] = val("aerodynamics.rotational_coefficient")
-        P[L.DT] = 1.0 / (f * self.steps_per_period)
+            A["rotational_coefficient"] = val("aerodynamics.rotational_coefficient")
         x = np.arange(self.nodes)[None, :] * (span / (self.nodes - 1))[:, None]
         area = (trapezoid_weights(self.nodes, span) * chord_at(scene["wing.chord.shape"], cmax, span, x)).sum(axis=1)
         if np.any((area <= 0) & (lef < 1.0)):
             raise SceneError(f"numerics.nodes = {self.nodes} with wing.chord.shape = '{scene['wing.chord.shape']}' gives a "
                              "zero discrete membrane area while the membrane has mass: use at least 3 nodes")
-        P[L.MEMBRANE_AREA] = np.where(area > 0, area, 1.0)  # discrete area: the lumped wing has exactly wing.mass
+        A["membrane_area"] = np.where(area > 0, area, 1.0)  # discrete area: the lumped wing has exactly wing.mass
 
         def law(base, deg):
             if deg:
@@ -165,23 +172,42 @@ class Model:
             phs = np.concatenate([val(f"{base}.phase_deg")[:, None], hi_p.reshape(B, -1)], axis=1)
             if amps.shape != phs.shape:
                 raise SceneError(f"'{base}.higher_*' amplitude and phase lists differ in length")
-            return _law_rows(off, amps, phs, deg)
+            return _law_coefficients(off, amps, phs, deg)
 
-        P[L.LAW_FLAP:L.LAW_FLAP + L.LAW_ROWS] = law("kinematics.flap", True)
-        P[L.LAW_PITCH:L.LAW_PITCH + L.LAW_ROWS] = law("kinematics.pitch", True)
-        for c, (base, row) in enumerate(zip(STRAINS, (L.LAW_TORSION, L.LAW_BEND_Y, L.LAW_BEND_Z))):
-            P[row:row + L.LAW_ROWS] = law(base, False)
-            P[L.PROFILE + 2 * c] = val(f"{base}.alpha1")
-            P[L.PROFILE + 2 * c + 1] = val(f"{base}.alpha2")
-        self.params = P
+        self.laws = {"flap": law("kinematics.flap", True), "pitch": law("kinematics.pitch", True)}
+        for base, name in zip(STRAINS, STRAIN_FIELDS):
+            self.laws[name] = law(base, False)
+            A[f"{name}_alpha1"] = val(f"{base}.alpha1")
+            A[f"{name}_alpha2"] = val(f"{base}.alpha2")
+        self.arrays = A
         self.frequency = f
-        self.dt = P[L.DT].copy()
+        self.dt = A["dt"].copy()
+
+    def device(self, S, device):
+        """The kernels' ``Model`` struct (kernels/data.py) of scalar type S on ``device``: every field set by name."""
+        D = device_types(S)
+        m = D.Model()
+        m.nodes, m.chord_shape, m.coefficients, m.aero_terms, m.mode = (
+            self.nodes, int(self.chord_shape), int(self.coefficients), int(self.aero_terms), int(self.mode))
+        m.torsion_profile, m.bend_y_profile, m.bend_z_profile = (int(k) for k in self.profile_kinds)
+        np_dtype = np.float64 if S.__name__ == "float64" else np.float32
+        fields = dict(D.Model.vars)
+        for name, v in self.arrays.items():
+            setattr(m, name, wp.array(v.astype(np_dtype), dtype=fields[name].type.dtype, device=device))
+        for name, c in self.laws.items():
+            a = np.zeros(self.batch, dtype=D.HarmonicLaw.numpy_dtype())
+            a["offset"], a["cos"], a["sin"] = c["offset"], c["cos"], c["sin"]
+            setattr(m, name, wp.array(a, dtype=D.HarmonicLaw, device=device))
+        missing = [k for k, v in fields.items() if isinstance(v.type, wp.array) and getattr(m, k) is None]
+        if missing:  # pragma: no cover - a field of kernels/data.py Model without a host value
+            raise AssertionError(f"device model fields not set: {missing}")
+        return m
 
     @property
     def total_mass(self) -> np.ndarray:
-        return self.params[L.THORAX_MASS] + 2.0 * self.params[L.WING_MASS]
+        return self.arrays["thorax_mass"] + 2.0 * self.arrays["wing_mass"]
 
     def node_positions(self) -> np.ndarray:
         """[B, N] abscissae X_i of the nodes."""
-        span = self.params[L.SPAN]
+        span = self.arrays["span"]
         return np.arange(self.nodes)[None, :] * (span / (self.nodes - 1))[:, None]

@@ -23,11 +23,11 @@ except ModuleNotFoundError:  # pragma: no cover
 
 import numpy as np
 
+from .errors import SceneError
+
 MAX_HARMONICS = 3  # Fourier harmonics per time law (the paper's laws use the first one)
 
 
-class SceneError(ValueError):
-    """A scene value (or API argument) that is not allowed; the message names key, value and rule."""
 
 
 @dataclass(frozen=True)
@@ -333,6 +333,12 @@ def load_scene(name_or_path: str | Path = "hawkmoth", overrides: dict[str, Any] 
             raise SceneError(f"scene '{name_or_path}': not a file and not a built-in scene (built-in: {', '.join(names)})")
         text = resources.files("warpmoth.scenes").joinpath(f"{name_or_path}.toml").read_text()
         source, name = f"built-in:{name_or_path}", str(name_or_path)
+    return load_scene_text(text, source=source, name=name, overrides=overrides)
+
+
+def load_scene_text(text: str, source: str = "<text>", name: str = "scene", overrides: dict[str, Any] | None = None
+                    ) -> Scene:
+    """Parse and validate a scene from TOML text (e.g. the resolved scene stored in a result)."""
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:

@@ -1,4 +1,6 @@
-"""Orchestration: State, the mixed continuous-discrete step of sec. VI, recording, Result.
+"""The solver: State, the mixed continuous-discrete step of sec. VI (``step``, ``advance``), ``observe``, and the
+loops ``run`` (records through a :class:`~warpmoth.recorder.Recorder`, checkpoints through a
+:class:`~warpmoth.checkpoint.RunCheckpoint`) and ``run_metrics`` (scan metrics accumulated on the device).
 
 Per time step (RK4, four stages) the device does, with no host round trip:
   for each stage: wing_forward_sweep over (instance, wing)  -> M_j, F_j-terms in the thorax frame
@@ -13,7 +15,7 @@ import hashlib
 import json
 import math
 import os
-from pathlib import Path
+import shutil
 import time as _time
 from dataclasses import dataclass, field
 from typing import Any, Callable
@@ -22,9 +24,12 @@ import numpy as np
 import warp as wp
 
 from .kernels import backward_sweep, forward_sweep, scalar_types, thorax_dynamics
-from .kernels.metrics import N_ACC, metrics
-from .kernels import layout as L
+from .kernels.data import Mode, device_types
+from .kernels.metrics import metrics
+from .checkpoint import RunCheckpoint
 from .model import Model
+from .recorder import Recorder
+from .result import Result, period_weights_from_steps  # noqa: F401  (Result re-exported)
 from .scene import Scene, SceneError, load_scene
 
 _initialised = False
@@ -72,188 +77,78 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
         np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], -2)
 
 
+def allocate(struct, device, batch: int, nodes: int = 1, **shapes):
+    """A wp.struct instance with every array field allocated by name (zeros): [B] for 1-D fields, [B, 2] for 2-D
+    (per wing), [B, 2, nodes] for 3-D (per node); ``shapes`` overrides a field's shape."""
+    out = struct()
+    for name, var in struct.vars.items():
+        if isinstance(var.type, wp.array):
+            shape = shapes.get(name, {1: (batch,), 2: (batch, 2), 3: (batch, 2, nodes)}[var.type.ndim])
+            setattr(out, name, wp.zeros(shape, dtype=var.type.dtype, device=device))
+    return out
+
+
+STATE_FIELDS = ("p", "q", "eta", "t", "step", "status")
+
+
 class State:
     """Thorax state of every instance: position, unit quaternion (w, x, y, z), body twist (V, Omega), time,
-    step counter and status (0 = ok, k > 0 = diverged at step k)."""
+    step counter and status (0 = ok, k > 0 = diverged at step k).  ``data`` is the kernels' ThoraxState struct over
+    the same arrays (kernels/data.py)."""
 
     def __init__(self, batch: int, device, S):
-        vec3, vec4, vec6, _, _ = scalar_types(S)
-        self.p = wp.zeros(batch, dtype=vec3, device=device)
-        self.q = wp.zeros(batch, dtype=vec4, device=device)
-        self.eta = wp.zeros(batch, dtype=vec6, device=device)
-        self.t = wp.zeros(batch, dtype=S, device=device)
-        self.step = wp.zeros(batch, dtype=int, device=device)
-        self.status = wp.zeros(batch, dtype=int, device=device)
+        self.batch = batch
+        self.S = S
+        self.data = allocate(device_types(S).ThoraxState, device, batch)
+
+    p = property(lambda self: self.data.p)
+    q = property(lambda self: self.data.q)
+    eta = property(lambda self: self.data.eta)
+    t = property(lambda self: self.data.t)
+    step = property(lambda self: self.data.step)
+    status = property(lambda self: self.data.status)
 
     def assign(self, other: "State"):
-        for k in ("p", "q", "eta", "t", "step", "status"):
+        for k in STATE_FIELDS:
             wp.copy(getattr(self, k), getattr(other, k))
 
     def numpy(self) -> dict[str, np.ndarray]:
-        return {k: getattr(self, k).numpy().copy() for k in ("p", "q", "eta", "t", "step", "status")}
-
-
-class _Sweep:
-    """Output buffers of one forward sweep."""
-
-    def __init__(self, B, N, device, S, store):
-        vec3, vec4, vec6, mat33, mat66 = scalar_types(S)
-        n = N if store else 1
-        self.M_plus = wp.zeros((B, 2), dtype=mat66, device=device)
-        self.F_plus = wp.zeros((B, 2), dtype=vec6, device=device)
-        self.M_root = wp.zeros((B, 2), dtype=mat66, device=device)
-        self.B_root = wp.zeros((B, 2), dtype=vec6, device=device)
-        self.zeta_root = wp.zeros((B, 2), dtype=vec6, device=device)
-        self.H_thorax = wp.zeros((B, 2), dtype=vec6, device=device)
-        self.Hf_thorax = wp.zeros((B, 2), dtype=vec6, device=device)
-        self.C_thorax = wp.zeros((B, 2), dtype=vec4, device=device)
-        self.aero_root = wp.zeros((B, 2, 3), dtype=vec6, device=device)
-        self.wing_energy = wp.zeros((B, 2), dtype=vec4, device=device)
-        self.node_speed_max = wp.zeros((B, 2), dtype=S, device=device)
-        self.node_R = wp.zeros((B, 2, n), dtype=mat33, device=device)
-        self.node_p = wp.zeros((B, 2, n), dtype=vec3, device=device)
-        self.node_eta = wp.zeros((B, 2, n), dtype=vec6, device=device)
-        self.node_zeta = wp.zeros((B, 2, n), dtype=vec6, device=device)
-        self.node_F = wp.zeros((B, 2, n), dtype=vec6, device=device)
-        self.node_M = wp.zeros((B, 2, n), dtype=mat66, device=device)
-        self.node_Ma = wp.zeros((B, 2, n), dtype=mat66, device=device)
-        self.node_Fav = wp.zeros((B, 2, n), dtype=vec6, device=device)
-        self.node_xidot = wp.zeros((B, 2, n), dtype=vec3, device=device)
-        self.store = 1 if store else 0
-
-    def outputs(self):
-        return [self.M_plus, self.F_plus, self.M_root, self.B_root, self.zeta_root, self.H_thorax, self.Hf_thorax, self.C_thorax,
-                self.aero_root, self.wing_energy, self.node_speed_max, self.node_R, self.node_p, self.node_eta, self.node_zeta, self.node_F,
-                self.node_M, self.node_Ma, self.node_Fav, self.node_xidot]
+        return {k: getattr(self, k).numpy().copy() for k in STATE_FIELDS}
 
 
 @dataclass
-class Result:
-    """Recorded trajectories, numpy arrays with leading dims [T (records), B (instances)].
+class Observation:
+    """Host view of one observation of every instance (``Simulator.observe``); names as in :class:`Result`, which
+    stacks them over the records.  Frames: thorax twists/wrenches in the thorax frame, wing ones in the joint frame j;
+    aero_force / aero_moment in world axes (moment about the thorax centre)."""
 
-    Twists are (V, Omega) in the thorax frame; wrenches (f, m).  ``reaction_wrench`` is F_j, the wrench of the
-    thorax on wing j in the joint frame j (eq 6/7/22); ``momentum`` is the structural momentum (linear, angular about the
-    world origin, world axes) and ``impulse`` the total impulse of body + fluid (momentum + the wings' added-mass impulse
-    M_add eta_r relative to the air), the quantity a zero-momentum start sets to zero."""
-
-    time: np.ndarray
-    position: np.ndarray
-    quaternion: np.ndarray
-    twist: np.ndarray
-    acceleration: np.ndarray
-    joint_angle: np.ndarray
-    joint_rate: np.ndarray
-    joint_torque: np.ndarray
-    reaction_wrench: np.ndarray
-    tether_wrench: np.ndarray
-    momentum: np.ndarray
-    com: np.ndarray
-    total_mass: np.ndarray
-    status: np.ndarray
-    scene: Scene
-    aero_force: np.ndarray | None = None  # [T, B, 2 wings, 3 (stationary, rotational, added mass), 3] world axes
-    aero_moment: np.ndarray | None = None  # same, moment about the thorax centre, world axes
-    aero_power: np.ndarray | None = None  # [T, B, 3] power delivered by the air to the wings (stat, rot, add)
-    joint_power: np.ndarray | None = None  # [T, B, 3] actuation power: flapping joints, strain field, root pitch
-    kinetic_energy: np.ndarray | None = None  # [T, B] kinetic energy of thorax + wings (structure only)
-    impulse: np.ndarray | None = None  # [T, B, 6] total impulse of body + fluid (world origin, world axes)
-    frequency: np.ndarray | None = None  # [B]
-    peak_internal_torque: np.ndarray | None = None  # [B, 3] max |angular part of Lambda| (s, n, a) over records, span, wings
-    gravity: np.ndarray | None = None  # [B, 3]
-    record_steps: np.ndarray | None = None  # [T] step number of each record
-    steps_per_period: int | None = None
-    params: dict[str, np.ndarray] = field(default_factory=dict)
-    snapshot_time: np.ndarray | None = None
-    internal_wrench: np.ndarray | None = None  # [S, B, 2, N, 6] Lambda at the nodes (node frames)
-    node_x: np.ndarray | None = None  # [B, N]
-    wall_time: float = 0.0
-    # per-record node data of selected instances (record_nodes): world poses, chord, Lambda
-    node_instances: np.ndarray | None = None  # [K] instance indices
-    node_R: np.ndarray | None = None  # [T, K, 2, N, 3, 3] section frames (s, n, a) in the world
-    node_p: np.ndarray | None = None  # [T, K, 2, N, 3] leading-edge points in the world
-    node_lambda: np.ndarray | None = None  # [T, K, 2, N, 6] internal wrench Lambda (section frames)
-    node_chord: np.ndarray | None = None  # [K, N] chord at the nodes
-    leading_edge_radius: np.ndarray | None = None  # [K]
-
-    @property
-    def diverged(self) -> np.ndarray:
-        return self.status > 0
-
-    def arrays(self) -> dict[str, np.ndarray]:
-        out = {k: getattr(self, k) for k in ("time", "position", "quaternion", "twist", "acceleration", "joint_angle",
-                                             "joint_rate", "joint_torque", "reaction_wrench", "tether_wrench",
-                                             "momentum", "com", "total_mass", "status", "aero_force", "aero_moment",
-                                             "aero_power", "joint_power", "kinetic_energy", "impulse", "record_steps")}
-        if self.internal_wrench is not None:
-            out.update(snapshot_time=self.snapshot_time, internal_wrench=self.internal_wrench, node_x=self.node_x)
-        for k, v in self.params.items():
-            out[f"param:{k}"] = v
-        return out
-
-    def save_npz(self, path):
-        np.savez_compressed(path, **self.arrays())
-
-    def period_weights(self) -> np.ndarray:
-        """[T, B] quadrature weights of the mean over the whole flapping periods after the first, [1/f, n/f]
-        (all whole periods if n < 2): composite Simpson on the uniform records (trapezoid for an odd count of
-        intervals), so the mean is exact to the records' accuracy for smooth, also non-periodic, signals."""
-        w = period_weights_from_steps(list(self.record_steps), self.steps_per_period)
-        return np.broadcast_to(w[:, None], self.time.shape)
-
-    def period_mean(self, x: np.ndarray) -> np.ndarray:
-        """Mean over the whole periods after the first (:meth:`period_weights`) of a [T, B, ...] array; NaN for a
-        diverged instance (its records after the divergence are of a frozen state)."""
-        w = self.period_weights()
-        w = w.reshape(w.shape + (1,) * (x.ndim - 2))
-        m = (x * w).sum(axis=0) / w.sum(axis=0)
-        ok = (self.status == 0).reshape((-1,) + (1,) * (m.ndim - 1))
-        return np.where(ok, m, np.nan)
-
-    @property
-    def lift(self) -> np.ndarray:
-        """[T, B] total vertical aerodynamic force (N), both wings, all components."""
-        return self.aero_force[..., 2].sum(axis=(2, 3))
-
-    def aero_summary(self) -> dict[str, Any]:
-        """Period means (after the first period) of lift, its components, horizontal force and powers."""
-        weight = self.total_mass * np.linalg.norm(self.gravity, axis=-1)
-        Fz = self.aero_force[..., 2].sum(axis=2)  # [T, B, 3] per component
-        lift = self.period_mean(Fz.sum(-1))
-        out = {
-            "mean_lift_N": lift.tolist(),
-            "lift_to_weight": (lift / np.where(weight > 0, weight, np.nan)).tolist(),
-            "weight_N": weight.tolist(),
-            "mean_lift_components_N": {k: self.period_mean(Fz[..., i]).tolist()
-                                       for i, k in enumerate(("stationary", "rotational", "added_mass"))},
-            "mean_horizontal_force_N": self.period_mean(self.aero_force[..., :2].sum(axis=(2, 3))).tolist(),
-            "mean_aerodynamic_power_W": (-self.period_mean(self.aero_power.sum(-1))).tolist(),
-            "mean_mechanical_power_W": self.period_mean(self.joint_power.sum(-1)).tolist(),
-            "mean_flapping_power_W": self.period_mean(self.joint_power[..., 0]).tolist(),
-            "mean_positive_mechanical_power_W": self.period_mean(np.maximum(self.joint_power.sum(-1), 0)).tolist(),
-        }
-        return out
-
-    def summary(self) -> dict[str, Any]:
-        """Key scalar results per instance (lists over the batch), with units in the key names."""
-        T = self.time.shape[0]
-        disp = self.position[-1] - self.position[0]
-        return {
-            "mode": self.scene["thorax.mode"],
-            **self.aero_summary(),
-            "instances": int(self.status.shape[0]),
-            "records": int(T),
-            "final_time_s": self.time[-1].tolist(),
-            "thorax_displacement_m": disp.tolist(),
-            "thorax_displacement_norm_m": np.linalg.norm(disp, axis=-1).tolist(),
-            "peak_flapping_torque_Nm": np.abs(self.joint_torque).max(axis=(0, 2)).tolist(),
-            "momentum_drift_linear_kg_m_s": np.abs(self.momentum[:, :, :3] - self.momentum[:1, :, :3]).max(axis=(0, 2)).tolist(),
-            "initial_momentum_structural": self.momentum[0].tolist(),
-            "initial_impulse_total": self.impulse[0].tolist() if self.impulse is not None else None,
-            "momentum_drift_angular_kg_m2_s": np.abs(self.momentum[:, :, 3:] - self.momentum[:1, :, 3:]).max(axis=(0, 2)).tolist(),
-            "status": ["ok" if s == 0 else f"diverged at step {int(s)}" for s in self.status],
-            "total_mass_kg": self.total_mass.tolist(),
-            "wall_time_s": self.wall_time,
-        }
+    time: np.ndarray  # [B]
+    position: np.ndarray  # [B, 3]
+    quaternion: np.ndarray  # [B, 4] (w, x, y, z)
+    twist: np.ndarray  # [B, 6]
+    acceleration: np.ndarray  # [B, 6] eta_dot_o (10)
+    tether_wrench: np.ndarray  # [B, 6]
+    reaction_wrench: np.ndarray  # [B, 2, 6] F_j
+    joint_acceleration: np.ndarray  # [B, 2, 6] eta_dot_j
+    joint_angle: np.ndarray  # [B, 2]
+    joint_rate: np.ndarray  # [B, 2]
+    joint_torque: np.ndarray  # [B, 2]
+    joint_R: np.ndarray  # [B, 2, 3, 3] ^o g_j
+    joint_P: np.ndarray  # [B, 2, 3]
+    momentum: np.ndarray  # [B, 6] structural
+    impulse: np.ndarray  # [B, 6] structure + added-mass impulse
+    com: np.ndarray  # [B, 3]
+    total_mass: np.ndarray  # [B]
+    kinetic_energy: np.ndarray  # [B]
+    aero_stationary_root: np.ndarray  # [B, 2, 6] frame j
+    aero_rotational_root: np.ndarray  # [B, 2, 6] frame j
+    added_mass_root: np.ndarray | None = None  # [B, 2, 6] frame j (internal_wrench=True)
+    aero_force: np.ndarray | None = None  # [B, 2, 3 (stat, rot, add), 3] world (internal_wrench=True)
+    aero_moment: np.ndarray | None = None
+    aero_power: np.ndarray | None = None  # [B, 3] air -> wings (stat, rot, add)
+    joint_power: np.ndarray | None = None  # [B, 3] actuation (flap joints, strain field, root pitch)
+    internal_wrench: np.ndarray | None = None  # [B, 2, N, 6] Lambda (copy_field)
+    internal_wrench_root: np.ndarray | None = None  # [B, 2, 6] Lambda(0), frame j
 
 
 class Simulator:
@@ -280,30 +175,20 @@ class Simulator:
         self.k_thx = thorax_dynamics(S)
         self.k_bwd = backward_sweep(S)
         self.k_met = metrics(S)
+        D = self.types = device_types(S)
         dev = self.device
-        self.params = wp.array(self.model.params.astype(self.np_dtype), dtype=S, device=dev)
-        self.span = wp.array(self.model.params[L.SPAN].astype(self.np_dtype), dtype=S, device=dev)
-        self._sweeps = [_Sweep(B, N, dev, S, False) for _ in range(4)]
-        self._obs_sweep = _Sweep(B, N, dev, S, True)
-        self._stage = [State(B, dev, S) for _ in range(3)]  # y2, y3, y4
-        self._k = [(wp.zeros(B, dtype=self.vec3, device=dev), wp.zeros(B, dtype=self.vec4, device=dev),
-                    wp.zeros(B, dtype=self.vec6, device=dev)) for _ in range(3)]
-        v6, v4, v3, m33 = self.vec6, self.vec4, self.vec3, self.mat33
-        self._obs = {
-            "prescribed": wp.zeros(B, dtype=v6, device=dev), "etadot_o": wp.zeros(B, dtype=v6, device=dev),
-            "tether": wp.zeros(B, dtype=v6, device=dev), "F_joint": wp.zeros((B, 2), dtype=v6, device=dev),
-            "etadot_joint": wp.zeros((B, 2), dtype=v6, device=dev), "joint": wp.zeros((B, 2), dtype=v4, device=dev),
-            "momentum": wp.zeros(B, dtype=v6, device=dev), "impulse": wp.zeros(B, dtype=v6, device=dev),
-            "com": wp.zeros(B, dtype=v4, device=dev),
-            "joint_R": wp.zeros((B, 2), dtype=m33, device=dev), "joint_P": wp.zeros((B, 2), dtype=v3, device=dev),
-            "kinetic": wp.zeros(B, dtype=S, device=dev),
-        }
+        self.model_data = self.model.device(S, dev)  # kernels/data.py Model: one named array per parameter
+        # step buffers: the sweeps of the 4 RK4 stages (no node storage), the stage states y2..y4, the rates k1..k3
+        self._sweeps = [allocate(D.SweepOutput, dev, B, 1) for _ in range(4)]
+        self._stage = [State(B, dev, S) for _ in range(3)]
+        self._rates = [allocate(D.StageRates, dev, B) for _ in range(3)]
+        # observation buffers: sweep with node storage, observation, internal wrench
+        self._obs_sweep = allocate(D.SweepOutput, dev, B, N)
+        self._obs = allocate(D.Observation, dev, B)
+        self._lam = allocate(D.InternalWrench, dev, B, N)
+        self._prescribed = wp.zeros(B, dtype=self.vec6, device=dev)
         self._pong = None
         self._graph = None
-        self._lam = wp.zeros((B, 2, N), dtype=v6, device=dev)
-        self._lam_root = wp.zeros((B, 2), dtype=v6, device=dev)
-        self._add_root = wp.zeros((B, 2), dtype=v6, device=dev)
-        self._power_root = wp.zeros((B, 2), dtype=v4, device=dev)
 
     # ------------------------------------------------------------------ state
     def initial_state(self) -> State:
@@ -316,48 +201,37 @@ class Simulator:
         q = np.stack([euler_zyx_to_quat(*e) for e in eul])
         st.p.assign(pos.astype(self.np_dtype))
         st.q.assign(q.astype(self.np_dtype))
-        if self.model.mode != L.MODE_TETHERED and not self.model.zero_momentum:
+        if self.model.mode != Mode.TETHERED and not self.model.zero_momentum:
             st.eta.assign(self.model.value("initial.twist").astype(self.np_dtype))
         if self.model.zero_momentum:
-            self._launch_sweep(st, self._obs_sweep)
-            sw = self._obs_sweep
+            self._launch_sweep(st, self._obs_sweep, store_nodes=True)
             wp.launch(self.k_thx.zero_impulse_twist, dim=B, device=self.device,
-                      inputs=[self.params, sw.M_plus, sw.H_thorax, sw.Hf_thorax], outputs=[st.eta])
+                      inputs=[self.model_data, self._obs_sweep], outputs=[st.eta])
         return st
 
     # ------------------------------------------------------------------ step
-    def _launch_sweep(self, st: State, sw: _Sweep, p=None, q=None, eta=None, t=None):
-        m = self.model
-        wp.launch(self.k_fwd.wing_forward_sweep, dim=(m.batch, 2), device=self.device,
-                  inputs=[self.params, m.nodes, m.chord_shape, *m.profile_kinds, m.coefficients, m.aero_terms, sw.store,
-                          p if p is not None else st.p, q if q is not None else st.q,
-                          eta if eta is not None else st.eta, t if t is not None else st.t],
-                  outputs=sw.outputs())
+    def _launch_sweep(self, st: State, sweep, store_nodes: bool = False):
+        wp.launch(self.k_fwd.wing_forward_sweep, dim=(self.model.batch, 2), device=self.device,
+                  inputs=[self.model_data, int(store_nodes), st.data], outputs=[sweep])
 
     def step(self, state_in: State, state_out: State):
         """One RK4 step of every instance: state_in -> state_out (state_in is not modified)."""
-        m, B, dev, S = self.model, self.model.batch, self.device, self.S
+        B, dev, S = self.model.batch, self.device, self.S
         y = state_in
         cs = (0.5, 0.5, 1.0)
-        q_s, eta_s = y.q, y.eta
+        ys = y  # the stage state whose derivative is evaluated
         for k in range(3):
-            sw = self._sweeps[k]
+            sweep = self._sweeps[k]
+            self._launch_sweep(ys, sweep)
             nxt = self._stage[k]
-            self._launch_sweep(y, sw, q=q_s, eta=eta_s, p=(y.p if k == 0 else self._stage[k - 1].p),
-                               t=(y.t if k == 0 else self._stage[k - 1].t))
-            kp, kq, ke = self._k[k]
             wp.launch(self.k_thx.rk4_stage, dim=B, device=dev,
-                      inputs=[self.params, m.mode, y.p, y.q, y.eta, y.t, q_s, eta_s, sw.M_plus, sw.F_plus, S(cs[k])],
-                      outputs=[kp, kq, ke, nxt.p, nxt.q, nxt.eta, nxt.t])
-            q_s, eta_s = nxt.q, nxt.eta
-        sw = self._sweeps[3]
-        last = self._stage[2]
-        self._launch_sweep(last, sw)
-        (k1p, k1q, k1e), (k2p, k2q, k2e), (k3p, k3q, k3e) = self._k
+                      inputs=[self.model_data, y.data, ys.data, sweep, S(cs[k])], outputs=[self._rates[k], nxt.data])
+            ys = nxt
+        sweep = self._sweeps[3]
+        self._launch_sweep(ys, sweep)
+        k1, k2, k3 = self._rates
         wp.launch(self.k_thx.rk4_finish, dim=B, device=dev,
-                  inputs=[self.params, m.mode, y.p, y.q, y.eta, y.t, y.step, y.status, last.q, last.eta,
-                          sw.M_plus, sw.F_plus, sw.node_speed_max, k1p, k1q, k1e, k2p, k2q, k2e, k3p, k3q, k3e],
-                  outputs=[state_out.p, state_out.q, state_out.eta, state_out.t, state_out.step, state_out.status])
+                  inputs=[self.model_data, y.data, ys.data, sweep, k1, k2, k3], outputs=[state_out.data])
 
     def advance(self, state: State, n: int, use_graph: bool = True) -> State:
         """Advance ``state`` by n steps in place (ping-pong through an internal buffer).  With ``use_graph`` the step
@@ -385,42 +259,47 @@ class Simulator:
     # ------------------------------------------------------------------ observation
     def _observe_device(self, state: State, internal_wrench: bool, prescribed_acceleration=None):
         """Launches of an observation (no host copy): sweep with node storage, ``observe``, optionally the Lambda sweep."""
-        m, B, dev = self.model, self.model.batch, self.device
-        sw = self._obs_sweep
-        self._launch_sweep(state, sw)
-        o = self._obs
-        mode = m.mode
+        B, dev = self.model.batch, self.device
+        self._launch_sweep(state, self._obs_sweep, store_nodes=True)
+        mode = int(self.model.mode)
         if prescribed_acceleration is not None:
-            o["prescribed"].assign(np.broadcast_to(np.asarray(prescribed_acceleration, dtype=self.np_dtype), (B, 6)).copy())
-            mode = L.MODE_PRESCRIBED
+            self._prescribed.assign(np.broadcast_to(np.asarray(prescribed_acceleration, dtype=self.np_dtype), (B, 6)).copy())
+            mode = int(Mode.PRESCRIBED)
         wp.launch(self.k_thx.observe, dim=B, device=dev,
-                  inputs=[self.params, mode, state.p, state.q, state.eta, sw.M_plus, sw.F_plus, sw.M_root, sw.B_root,
-                          sw.zeta_root, sw.H_thorax, sw.Hf_thorax, sw.C_thorax, state.t, sw.wing_energy,
-                          o["prescribed"]],
-                  outputs=[o["etadot_o"], o["tether"], o["F_joint"], o["etadot_joint"], o["joint"], o["momentum"],
-                           o["impulse"], o["com"], o["joint_R"], o["joint_P"], o["kinetic"]])
+                  inputs=[self.model_data, mode, state.data, self._obs_sweep, self._prescribed], outputs=[self._obs])
         if internal_wrench:
             wp.launch(self.k_bwd.wing_internal_wrench, dim=(B, 2), device=dev,
-                      inputs=[m.nodes, self.span, o["etadot_joint"], sw.node_R, sw.node_p, sw.node_eta, sw.node_zeta,
-                              sw.node_F, sw.node_M, sw.node_Ma, sw.node_Fav, sw.node_xidot, sw.wing_energy],
-                      outputs=[self._lam, self._lam_root, self._add_root, self._power_root])
+                      inputs=[self.model_data, self._obs_sweep, self._obs], outputs=[self._lam])
 
     def observe(self, state: State, internal_wrench: bool = False, prescribed_acceleration=None,
-                copy_field: bool = True) -> dict[str, np.ndarray]:
-        """Forward sweep with node storage + eq (10), F_j, torques, momentum; optionally the Lambda field (20)
-        (``copy_field=False``: run the backward sweep but do not copy the [B, 2, N, 6] field to the host)."""
+                copy_field: bool = True) -> Observation:
+        """Forward sweep with node storage + eq (10), F_j, torques, momentum; with ``internal_wrench`` the Lambda field
+        (20) and everything that needs it (added-mass wrench, powers, world-axes aerodynamic force), ``copy_field=False``:
+        run the backward sweep but do not copy the [B, 2, N, 6] field to the host."""
         self._observe_device(state, internal_wrench, prescribed_acceleration)
-        sw = self._obs_sweep
-        out = {k: v.numpy().copy() for k, v in self._obs.items() if k != "prescribed"}
+        st = state.numpy()
+        sw, ob = self._obs_sweep, self._obs
+        o = Observation(
+            time=st["t"], position=st["p"], quaternion=st["q"], twist=st["eta"],
+            acceleration=ob.thorax_acceleration.numpy().copy(), tether_wrench=ob.tether_wrench.numpy().copy(),
+            reaction_wrench=ob.reaction_wrench.numpy().copy(), joint_acceleration=ob.joint_acceleration.numpy().copy(),
+            joint_angle=ob.joint_angle.numpy().copy(), joint_rate=ob.joint_rate.numpy().copy(), joint_torque=ob.joint_torque.numpy().copy(),
+            joint_R=ob.joint_R.numpy().copy(), joint_P=ob.joint_P.numpy().copy(), momentum=ob.momentum.numpy().copy(),
+            impulse=ob.impulse.numpy().copy(), com=ob.com.numpy().copy(), total_mass=ob.total_mass.numpy().copy(),
+            kinetic_energy=ob.kinetic_energy.numpy().copy(), aero_stationary_root=sw.aero_stationary.numpy().copy(),
+            aero_rotational_root=sw.aero_rotational.numpy().copy())
         if internal_wrench:
+            lam = self._lam
             if copy_field:
-                out["internal_wrench"] = self._lam.numpy().copy()
-            out["internal_wrench_root"] = self._lam_root.numpy().copy()
-            out["added_mass_root"] = self._add_root.numpy().copy()
-            out["power_root"] = self._power_root.numpy().copy()
-        out["aero_root"] = sw.aero_root.numpy().copy()
-        out["wing_energy"] = sw.wing_energy.numpy().copy()
-        return out
+                o.internal_wrench = lam.field.numpy().copy()
+            o.internal_wrench_root = lam.root.numpy().copy()
+            o.added_mass_root = lam.added_mass_wrench.numpy().copy()
+            o.aero_force, o.aero_moment = self._aero_world(st, o)
+            o.aero_power = np.stack([sw.power_stationary.numpy().copy().sum(1), sw.power_rotational.numpy().copy().sum(1),
+                                     lam.power_added_mass.numpy().copy().sum(1)], axis=-1)
+            o.joint_power = np.stack([(o.joint_torque * o.joint_rate).sum(1), lam.power_strain.numpy().copy().sum(1),
+                                      lam.power_pitch.numpy().copy().sum(1)], axis=-1)
+        return o
 
     def run_metrics(self, periods: float, record_every: int = 1, use_graph: bool = True) -> dict[str, np.ndarray]:
         """Scan metrics per instance accumulated on the device at the records (no host copy per record): means over
@@ -428,32 +307,31 @@ class Simulator:
         nsteps, rec_steps = self._record_steps(periods, record_every)
         w = period_weights_from_steps(rec_steps, self.model.steps_per_period)
         B = self.model.batch
-        acc = wp.zeros((B, N_ACC), dtype=self.S, device=self.device)
+        acc = allocate(self.types.MetricSums, self.device, B)
         a = State(B, self.device, self.S)
         a.assign(self.initial_state())
         first = a.numpy()
         step = 0
-        sw = self._obs_sweep
-        o = self._obs
         for k, target in enumerate(rec_steps):
             self.advance(a, target - step, use_graph=use_graph)
             step = target
             self._observe_device(a, internal_wrench=True)
             wp.launch(self.k_met.accumulate_metrics, dim=B, device=self.device,
-                      inputs=[self.model.nodes, self.S(float(w[k])), a.q, o["joint_R"], o["joint"], sw.aero_root,
-                              self._add_root, sw.wing_energy, self._power_root, self._lam], outputs=[acc])
-        A = acc.numpy().astype(np.float64)
+                      inputs=[self.model_data, self.S(float(w[k])), a.data, self._obs_sweep, self._obs, self._lam],
+                      outputs=[acc])
+        A = {k: v.astype(np.float64) for k, v in _struct_numpy(acc).items()}
         last = a.numpy()
         g = np.linalg.norm(self.model.value("environment.gravity"), axis=-1)
-        lift = A[:, 1] / A[:, 0]
+        wsum = A["weight"]
         q0, q1 = first["q"], last["q"]
-        return {"mean_lift_N": lift, "weight_N": self.model.total_mass * g,
-                "mean_horizontal_force_N": np.stack([A[:, 2], A[:, 3]], -1) / A[:, :1],
-                "mean_aerodynamic_power_W": -A[:, 4] / A[:, 0], "mean_mechanical_power_W": A[:, 5] / A[:, 0],
-                "peak_flapping_torque_Nm": A[:, 6], "peak_torsion_torque_Nm": A[:, 7],
+        return {"mean_lift_N": A["lift"] / wsum, "weight_N": self.model.total_mass * g,
+                "mean_horizontal_force_N": np.stack([A["force_x"], A["force_y"]], -1) / wsum[:, None],
+                "mean_aerodynamic_power_W": -A["power_air_to_wings"] / wsum,
+                "mean_mechanical_power_W": A["power_mechanical"] / wsum,
+                "peak_flapping_torque_Nm": A["peak_flapping_torque"], "peak_torsion_torque_Nm": A["peak_torsion_torque"],
                 "displacement_m": last["p"] - first["p"],
                 "attitude_change_deg": np.degrees(2 * np.arccos(np.clip(np.abs((q0 * q1).sum(-1)), 0, 1))),
-                "status": _flag_nonfinite_metrics(last["status"], A, nsteps)}
+                "status": _flag_nonfinite_metrics(last["status"], np.stack(list(A.values()), axis=1), nsteps)}
 
     def _record_steps(self, periods, record_every):
         if not (isinstance(periods, (int, float)) and math.isfinite(periods) and periods > 0):
@@ -474,7 +352,7 @@ class Simulator:
         sw = self._obs_sweep
         R_w, p_w = self._node_world(state, obs)
         Rn, pn = sw.node_R.numpy().astype(np.float64), sw.node_p.numpy().astype(np.float64)
-        edj = obs["etadot_joint"].astype(np.float64)
+        edj = obs.joint_acceleration.astype(np.float64)
         # eta_dot_i = Ad_{G_i^-1} eta_dot_j + zeta_i
         V, W = edj[..., :3], edj[..., 3:]
         Vn = np.einsum("bwnji,bwnj->bwni", Rn, V[:, :, None, :] - np.cross(pn, W[:, :, None, :]))
@@ -492,29 +370,21 @@ class Simulator:
         return h.hexdigest()
 
     @staticmethod
-    def _save_checkpoint(path: Path, key: str, a: State, step: int, next_record: int, peak_lam, lists: dict):
-        arrays = {f"state_{k}": v for k, v in a.numpy().items()}
-        arrays.update({name: np.stack(lst) for name, lst in lists.items() if lst})
-        tmp = path.with_name(path.name + ".tmp.npz")
-        np.savez(tmp, key=np.array(key), step=step, next_record=next_record, peak_lam=peak_lam, **arrays)
-        os.replace(tmp, path)
-
-    @staticmethod
-    def _aero_world(st: dict, o: dict):
+    def _aero_world(st: dict, o: Observation):
         """Aerodynamic force [B,2,3(stat,rot,add),3] (world axes) and moment about the thorax centre (world axes)."""
-        F = np.stack([o["aero_root"][:, :, 0], o["aero_root"][:, :, 1], o["added_mass_root"]], axis=2).astype(np.float64)
-        Rj, Pj = o["joint_R"].astype(np.float64), o["joint_P"].astype(np.float64)
+        F = np.stack([o.aero_stationary_root, o.aero_rotational_root, o.added_mass_root], axis=2).astype(np.float64)
+        Rj, Pj = o.joint_R.astype(np.float64), o.joint_P.astype(np.float64)
         R_o = quat_to_matrix(st["q"].astype(np.float64))
         f_t = np.einsum("bwij,bwcj->bwci", Rj, F[..., :3])
         m_t = np.einsum("bwij,bwcj->bwci", Rj, F[..., 3:]) + np.cross(Pj[:, :, None, :], f_t)
         return np.einsum("bij,bwcj->bwci", R_o, f_t), np.einsum("bij,bwcj->bwci", R_o, m_t)
 
-    def _node_world(self, state: State, obs: dict):
+    def _node_world(self, state: State, obs: Observation):
         """World frames [B,2,N,3,3] and points [B,2,N,3] of the nodes from the last observation's sweep (eq 1, 17)."""
         sw = self._obs_sweep
         st = state.numpy()
         R_o = quat_to_matrix(st["q"].astype(np.float64))  # [B,3,3]
-        Rj, Pj = obs["joint_R"].astype(np.float64), obs["joint_P"].astype(np.float64)  # [B,2,3,3], [B,2,3]
+        Rj, Pj = obs.joint_R.astype(np.float64), obs.joint_P.astype(np.float64)  # [B,2,3,3], [B,2,3]
         Rn, pn = sw.node_R.numpy().astype(np.float64), sw.node_p.numpy().astype(np.float64)
         R_w = np.einsum("bij,bwjk,bwnkl->bwnil", R_o, Rj, Rn)
         p_w = (st["p"][:, None, None, :] + np.einsum("bij,bwj->bwi", R_o, Pj)[:, :, None, :]
@@ -525,18 +395,23 @@ class Simulator:
     def run(self, periods: float = 5, record_every: int = 1, snapshots: int | list[int] | None = None,
             progress: bool | Callable[[int, int], None] = False, initial: State | None = None,
             record_nodes: list[int] | None = None, use_graph: bool = True, checkpoint=None,
-            checkpoint_every: int = 100, _stop_after_records: int | None = None) -> Result:
+            checkpoint_every: int = 100, keep_checkpoint: bool = False, restart: bool = False,
+            _stop_after_records: int | None = None) -> Result:
         """Integrate ``periods`` flapping periods (periods * steps_per_period steps) and record every ``record_every``
         steps.  ``snapshots``: record indices (or a count, spread evenly) at which the Lambda field is stored.
         ``record_nodes``: instance indices whose node poses and Lambda are kept at every record (USD export).
-        ``checkpoint``: a .npz path; the state and the records so far are saved there every ``checkpoint_every``
-        records (atomically), and a run started with the same arguments and an existing checkpoint resumes from it
-        (the result equals an uninterrupted run's); the file is removed when the run completes."""
+        ``checkpoint``: a folder (:class:`~warpmoth.checkpoint.RunCheckpoint`); every ``checkpoint_every`` records the
+        records of that chunk and the state are appended to it, and a run started with the same arguments and an
+        existing checkpoint resumes from it (the result equals an uninterrupted run's).  It is removed when the run
+        completes unless ``keep_checkpoint`` (the CLI removes it only after every output is written); ``restart``
+        discards an existing one first."""
         nsteps, rec_steps = self._record_steps(periods, record_every)
         T = len(rec_steps)
         if snapshots is None:
             snap = set()
-        elif isinstance(snapshots, int):
+        elif isinstance(snapshots, (int, np.integer)) and not isinstance(snapshots, bool):
+            if snapshots < 0:
+                raise SceneError(f"snapshots = {snapshots}: must be a count >= 0 or a list of record indices")
             snap = set(np.linspace(0, T - 1, max(1, snapshots)).round().astype(int).tolist()) if snapshots > 0 else set()
         else:
             snap = set(int(s) for s in snapshots)
@@ -547,35 +422,31 @@ class Simulator:
             record_nodes = [int(i) for i in record_nodes]
             if not record_nodes or any(i < 0 or i >= B for i in record_nodes):
                 raise SceneError(f"record_nodes = {record_nodes}: instance indices must be in [0, {B - 1}]")
-        node_R, node_p, node_lam = [], [], []
-        peak_lam = np.zeros((B, 3))
-        acc = wp.zeros((B, N_ACC), dtype=self.S, device=self.device)  # device-side running maxima
+        if initial is not None and (not isinstance(initial, State) or initial.batch != B or initial.S != self.S):
+            raise SceneError(f"initial = {type(initial).__name__}: must be a State of this simulator's batch ({B}) and "
+                             f"precision ({self.model.precision}), e.g. from sim.initial_state()")
+        rec = Recorder(rec_steps, snap, record_nodes)
+        peak = np.zeros((B, 3))
+        acc = allocate(self.types.MetricSums, self.device, B)  # device-side running maxima of Lambda
         a = State(B, self.device, self.S)
         a.assign(initial if initial is not None else self.initial_state())
-        recs: dict[str, list] = {k: [] for k in ("time", "position", "quaternion", "twist", "acceleration", "joint",
-                                                "F_joint", "tether", "momentum", "impulse", "com", "aero_force", "aero_moment",
-                                                "aero_power", "joint_power", "kinetic")}
-        snaps, snap_t = [], []
         bar = _progress(progress, nsteps)
         t0 = _time.perf_counter()
         step = 0
         start_ri = 0
-        ck = Path(checkpoint) if checkpoint is not None else None
-        key = self._run_key(periods, record_every, sorted(snap), record_nodes, initial)
-        lists = {**{f"rec_{k}": v for k, v in recs.items()}, "node_R": node_R, "node_p": node_p, "node_lam": node_lam,
-                 "snaps": snaps, "snap_t": snap_t}
-        if ck is not None and ck.exists():
-            d = np.load(ck, allow_pickle=False)
-            if str(d["key"]) != key:
-                raise SceneError(f"checkpoint '{ck}' belongs to a different run (scene, batch, parameters, periods or "
-                                 "recording differ): remove it or use another output folder")
-            for f in ("p", "q", "eta", "t", "step", "status"):
-                getattr(a, f).assign(d[f"state_{f}"])
-            step, start_ri, peak_lam = int(d["step"]), int(d["next_record"]), d["peak_lam"].copy()
-            for name, lst in lists.items():
-                if name in d:
-                    lst.extend(list(d[name]))
-            self.resumed_from_step = step
+        ck = None
+        if checkpoint is not None:
+            ck = RunCheckpoint(checkpoint, self._run_key(periods, record_every, sorted(snap), record_nodes, initial))
+            if restart and ck.path.exists():
+                shutil.rmtree(ck.path)
+            elif ck.exists():
+                for chunk in ck.load():
+                    rec.extend({k[4:]: v for k, v in chunk.items() if k.startswith("rec:")})
+                    for f in STATE_FIELDS:
+                        getattr(a, f).assign(chunk[f"state:{f}"])
+                    step, start_ri, peak = int(chunk["step"]), int(chunk["next_record"]), chunk["peak"].copy()
+                self.resumed_from_step = step
+        since = rec.lengths()
         for ri, target in enumerate(rec_steps):
             if ri < start_ri:
                 continue
@@ -585,69 +456,45 @@ class Simulator:
                 step += k
                 if bar is not None:
                     bar(step, nsteps)
-            o = self.observe(a, internal_wrench=True, copy_field=(ri in snap) or record_nodes is not None)
+            o = self.observe(a, internal_wrench=True, copy_field=rec.needs_field(ri))
             wp.launch(self.k_met.accumulate_metrics, dim=B, device=self.device,
-                      inputs=[self.model.nodes, self.S(0.0), a.q, self._obs["joint_R"], self._obs["joint"],
-                              self._obs_sweep.aero_root, self._add_root, self._obs_sweep.wing_energy, self._power_root,
-                              self._lam], outputs=[acc])
-            if record_nodes is not None:
-                nk = self._node_world(a, o)
-                node_R.append(nk[0][record_nodes]), node_p.append(nk[1][record_nodes])
-                node_lam.append(o["internal_wrench"][record_nodes])
-            st = a.numpy()
-            recs["time"].append(st["t"]), recs["position"].append(st["p"]), recs["quaternion"].append(st["q"])
-            recs["twist"].append(st["eta"]), recs["acceleration"].append(o["etadot_o"]), recs["joint"].append(o["joint"])
-            recs["F_joint"].append(o["F_joint"]), recs["tether"].append(o["tether"])
-            recs["momentum"].append(o["momentum"]), recs["com"].append(o["com"]), recs["impulse"].append(o["impulse"])
-            fw, mw = self._aero_world(st, o)
-            recs["aero_force"].append(fw), recs["aero_moment"].append(mw)
-            recs["aero_power"].append(np.stack([o["wing_energy"][..., 1].sum(1), o["wing_energy"][..., 2].sum(1),
-                                                o["power_root"][..., 0].sum(1)], axis=-1))
-            recs["joint_power"].append(np.stack([(o["joint"][..., 3] * o["joint"][..., 1]).sum(1),
-                                                 o["power_root"][..., 1].sum(1), o["power_root"][..., 2].sum(1)], axis=-1))
-            recs["kinetic"].append(o["kinetic"])
-            if ri in snap:
-                snaps.append(o["internal_wrench"])
-                snap_t.append(st["t"])
+                      inputs=[self.model_data, self.S(0.0), a.data, self._obs_sweep, self._obs, self._lam],
+                      outputs=[acc])
+            rec.record(ri, o, self._node_world(a, o) if record_nodes is not None else None)
             stop = _stop_after_records is not None and ri + 1 >= _stop_after_records
-            if ck is not None and (stop or ((ri + 1) % checkpoint_every == 0 and ri + 1 < T)):
-                self._save_checkpoint(ck, key, a, step, ri + 1, np.maximum(peak_lam, acc.numpy()[:, 7:10]), lists)
+            if ck is not None and (stop or (ri + 1) % checkpoint_every == 0 or (ri + 1 == T and keep_checkpoint)):
+                st = a.numpy()
+                ck.append({**{f"rec:{k}": v for k, v in rec.chunk(since).items()},
+                           **{f"state:{f}": st[f] for f in STATE_FIELDS}, "step": np.array(step),
+                           "next_record": np.array(ri + 1), "peak": np.maximum(peak, self._peak_lambda(acc))})
+                since = rec.lengths()
             if stop:
                 raise RunInterrupted(f"stopped after {ri + 1} records (test hook)")
-        if ck is not None:
-            ck.unlink(missing_ok=True)
-        peak_lam = np.maximum(peak_lam, acc.numpy()[:, 7:10].astype(np.float64))
-        wall = _time.perf_counter() - t0
-        status = a.status.numpy()
-        J = np.stack(recs["joint"])
-        com = np.stack(recs["com"])
-        res = Result(
-            time=np.stack(recs["time"]), position=np.stack(recs["position"]), quaternion=np.stack(recs["quaternion"]),
-            twist=np.stack(recs["twist"]), acceleration=np.stack(recs["acceleration"]), joint_angle=J[..., 0],
-            joint_rate=J[..., 1], joint_torque=J[..., 3], reaction_wrench=np.stack(recs["F_joint"]),
-            tether_wrench=np.stack(recs["tether"]), momentum=np.stack(recs["momentum"]), com=com[..., 1:],
-            impulse=np.stack(recs["impulse"]),
-            aero_force=np.stack(recs["aero_force"]), aero_moment=np.stack(recs["aero_moment"]),
-            aero_power=np.stack(recs["aero_power"]), joint_power=np.stack(recs["joint_power"]),
-            kinetic_energy=np.stack(recs["kinetic"]), frequency=self.model.frequency.copy(),
-            gravity=self.model.value("environment.gravity"), peak_internal_torque=peak_lam,
-            record_steps=np.array(rec_steps), steps_per_period=self.model.steps_per_period,
-            total_mass=com[0, :, 0], status=status, scene=self.scene,
-            params={k: np.asarray(v) for k, v in self.model.overrides.items()},
-            snapshot_time=np.stack(snap_t) if snaps else None,
-            internal_wrench=np.stack(snaps) if snaps else None,
-            node_x=self.model.node_positions() if snaps else None, wall_time=wall)
-        _flag_nonfinite_records(res)
+        peak = np.maximum(peak, self._peak_lambda(acc))
+        node_chord = lead_r = None
         if record_nodes is not None:
             from .model import chord_at
 
-            P = self.model.params
-            res.node_instances = np.array(record_nodes)
-            res.node_R, res.node_p, res.node_lambda = np.stack(node_R), np.stack(node_p), np.stack(node_lam)
-            res.node_chord = chord_at(self.scene["wing.chord.shape"], P[L.CHORD_MAX], P[L.SPAN],
-                                      self.model.node_positions())[record_nodes]
-            res.leading_edge_radius = P[L.LE_RADIUS][record_nodes]
+            A = self.model.arrays
+            node_chord = chord_at(self.scene["wing.chord.shape"], A["chord_max"], A["span"],
+                                  self.model.node_positions())[record_nodes]
+            lead_r = A["leading_edge_radius"][record_nodes]
+        res = rec.result(scene=self.scene, model=self.model, status=a.status.numpy().copy(), peak_internal_torque=peak,
+                         wall_time=_time.perf_counter() - t0, node_chord=node_chord, leading_edge_radius=lead_r)
+        if ck is not None and not keep_checkpoint:
+            ck.remove()
         return res
+
+    @staticmethod
+    def _peak_lambda(acc) -> np.ndarray:
+        """[B, 3] running maxima of |Lambda_s, n, a| from the device accumulator."""
+        return np.stack([acc.peak_torsion_torque.numpy(), acc.peak_bending_n_torque.numpy(),
+                         acc.peak_bending_a_torque.numpy()], axis=1).astype(np.float64)
+
+
+def _struct_numpy(struct) -> dict[str, np.ndarray]:
+    """Host copies of every array field of a wp.struct instance, by name."""
+    return {name: getattr(struct, name).numpy() for name, var in struct._cls.vars.items() if isinstance(var.type, wp.array)}
 
 
 def _flag_nonfinite_metrics(status: np.ndarray, acc: np.ndarray, nsteps: int) -> np.ndarray:
@@ -656,39 +503,6 @@ def _flag_nonfinite_metrics(status: np.ndarray, acc: np.ndarray, nsteps: int) ->
     status = status.copy()
     status[(status == 0) & ~np.isfinite(acc).all(axis=1)] = nsteps
     return status
-
-
-def _flag_nonfinite_records(res: Result):
-    """Second line of defence behind the kernels' divergence check: an instance still marked ok whose recorded outputs
-    (thorax state, forces, torques, powers, momentum) hold a non-finite value gets status = the step of that record."""
-    T, B = res.time.shape
-    bad = np.zeros((T, B), dtype=bool)
-    for k, v in res.arrays().items():
-        if isinstance(v, np.ndarray) and v.ndim >= 2 and v.shape[:2] == (T, B) and v.dtype.kind == "f":
-            bad |= ~np.isfinite(v.reshape(T, B, -1)).all(axis=2)
-    for b in np.nonzero(bad.any(axis=0) & (res.status == 0))[0]:
-        res.status[b] = max(1, int(res.record_steps[int(np.argmax(bad[:, b]))]))
-
-
-def period_weights_from_steps(rec_steps: list[int], steps_per_period: int) -> np.ndarray:
-    """Quadrature weights of the records for the mean over the whole periods after the first (as Result.period_weights,
-    from the integer step numbers): composite Simpson, trapezoid for an odd number of intervals."""
-    steps = np.asarray(rec_steps)
-    n = steps[-1] // steps_per_period
-    start = steps_per_period if n >= 2 else 0
-    idx = np.nonzero((steps >= start) & (steps <= n * steps_per_period))[0]
-    w = np.zeros(len(steps))
-    m = len(idx) - 1
-    if m < 1:
-        w[idx] = 1.0
-        return w
-    ww = np.ones(m + 1)
-    if m % 2 == 0:
-        ww[1:-1:2], ww[2:-1:2] = 4.0, 2.0
-    else:
-        ww[0] = ww[-1] = 0.5
-    w[idx] = ww
-    return w
 
 
 def _progress(progress, total):

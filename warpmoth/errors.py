@@ -1,0 +1,35 @@
+"""Exceptions of warpmoth, by kind.  Every user-facing error is a :class:`WarpmothError`; those caused by a bad value
+are also ``ValueError``s.  A missing optional dependency stays an ``ImportError`` (:func:`require`)."""
+
+from __future__ import annotations
+
+
+class WarpmothError(Exception):
+    """Base of every warpmoth error; the message names what is wrong and what is allowed."""
+
+
+class SceneError(WarpmothError, ValueError):
+    """A scene value (or API argument) that is not allowed; the message names key, value and rule."""
+
+
+class ScanSpecError(WarpmothError, ValueError):
+    """A scan specification (or scan store) that is not allowed."""
+
+
+class CheckpointError(WarpmothError, ValueError):
+    """A checkpoint that does not belong to this run, or is damaged."""
+
+
+class DeviceError(WarpmothError, ValueError):
+    """A device that is not available here."""
+
+
+def require(module: str, extra: str):
+    """Import an optional dependency, or raise ImportError with the pip line that installs it."""
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError as e:
+        raise ImportError(f"warpmoth: this needs the optional dependency '{module.split('.')[0]}': "
+                          f"pip install \"warpmoth[{extra}]\"") from e
