@@ -283,7 +283,9 @@ def rot_elem(GR, eta, zeta, q, qd, qdd):
 def trans_elem(GR, Gp, eta, zeta, d):
     off = np.zeros(Gp.shape)
     off[:, 0] = d
-    tr = lambda x: np.concatenate([x[:, :3] - np.cross(off, x[:, 3:]), x[:, 3:]], -1)
+    def tr(x):
+        return np.concatenate([x[:, :3] - np.cross(off, x[:, 3:]), x[:, 3:]], -1)
+
     return Gp + mv(GR, off), tr(eta), tr(zeta)
 
 

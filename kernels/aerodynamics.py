@@ -43,7 +43,6 @@ import warp as wp
 from .data import AeroTerms, Coefficients
 from .spatial import spatial
 
-
 LIFT_TIE_BAND = {wp.float64: 1.0e-9, wp.float32: 1.0e-4}  # relative band |U_n|/q, |U_a|/q of the lift tie-break
 
 

@@ -35,7 +35,7 @@ def backward_sweep(S):
     aero = aerodynamics(S)
     D = device_types(S)
     Model, SweepOutput, Observation, InternalWrench = D.Model, D.SweepOutput, D.Observation, D.InternalWrench
-    vec3, vec4, vec6, mat33, mat66 = sp.vec3, sp.vec4, sp.vec6, sp.mat33, sp.mat66
+    vec6, mat66 = sp.vec6, sp.mat66
     zero = S(0.0)
     half = S(0.5)
 

@@ -35,7 +35,7 @@ def forward_sweep(S):
     Model, ThoraxState, SweepOutput, HarmonicLaw = D.Model, D.ThoraxState, D.SweepOutput, D.HarmonicLaw
     CHORD_ELLIPTIC = int(ChordShape.ELLIPTIC)
     PROFILE_NONE, PROFILE_EXP, PROFILE_UNIFORM = int(Profile.NONE), int(Profile.EXP_SATURATING), int(Profile.UNIFORM)
-    vec3, vec4, vec6, mat33, mat66 = sp.vec3, sp.vec4, sp.vec6, sp.mat33, sp.mat66
+    vec3, vec6, mat33, mat66 = sp.vec3, sp.vec6, sp.mat33, sp.mat66
     zero = S(0.0)
     one = S(1.0)
     half = S(0.5)

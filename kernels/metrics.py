@@ -14,12 +14,11 @@ from .data import device_types
 from .spatial import kernel_module, spatial
 
 
-
 @functools.lru_cache(maxsize=None)
 def metrics(S):
     sp = spatial(S)
     MOD = kernel_module(S)
-    vec3, vec4, vec6, mat33 = sp.vec3, sp.vec4, sp.vec6, sp.mat33
+    vec3 = sp.vec3
     zero = S(0.0)
     D = device_types(S)
     Model, ThoraxState, SweepOutput, Observation, InternalWrench, MetricSums = D.Model, D.ThoraxState, D.SweepOutput, \

@@ -13,6 +13,7 @@ Functions are built once per scalar type (float32 / float64) by :func:`spatial`.
 
 
 import functools
+import os
 import types
 
 import warp as wp
@@ -23,7 +24,7 @@ def kernel_module(S):
     device).  Its adjoints are not compiled (``enable_backward = False``): nothing differentiates the forward path,
     and skipping them cuts the cold start; a differentiable build gets a module of its own."""
     mod = wp.get_module(f"warpmoth_kernels_{S.__name__}")
-    mod.options["enable_backward"] = False
+    mod.options["enable_backward"] = os.environ.get("WARPMOTH_ENABLE_BACKWARD") == "1"  # 1: only to measure its cost
     return mod
 
 

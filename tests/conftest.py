@@ -26,3 +26,41 @@ def expm_twist(xi):
 def vee(H):
     """(V, Omega) of a 4x4 element of se(3)."""
     return np.array([H[0, 3], H[1, 3], H[2, 3], H[2, 1], H[0, 2], H[1, 0]])
+
+
+# ---------------------------------------------------------------- devices (MJWarp conftest / Newton get_test_devices)
+def pytest_addoption(parser):
+    parser.addoption("--device", action="append", default=None,
+                     help="device for the per-device tests (repeatable): cpu, cuda, cuda:N (default: cpu and, when "
+                          "present, cuda:0)")
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "cuda: needs a CUDA device (skipped without one)")
+
+
+def _available_devices():
+    wp.init()
+    return [d.alias for d in wp.get_devices()]
+
+
+def devices_under_test(config):
+    """The devices of the per-device tests: --device options, else cpu and cuda:0 where available."""
+    have = _available_devices()
+    asked = config.getoption("--device") or [d for d in ("cpu", "cuda:0") if d in have]
+    return [d for d in asked]
+
+
+def pytest_generate_tests(metafunc):
+    if "device" in metafunc.fixturenames:
+        devs = devices_under_test(metafunc.config)
+        metafunc.parametrize("device", [pytest.param(d, marks=pytest.mark.cuda) if d.startswith("cuda") else d
+                                        for d in devs])
+
+
+def pytest_collection_modifyitems(config, items):
+    have = _available_devices()
+    skip = pytest.mark.skip(reason="no CUDA device here")
+    for item in items:
+        if "cuda" in item.keywords and not any(d.startswith("cuda") for d in have):
+            item.add_marker(skip)

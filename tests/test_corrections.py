@@ -7,10 +7,9 @@ tethered wing whose twist is in phase with the flapping."""
 
 import numpy as np
 import pytest
+from helpers import set_state
 
 import warpmoth
-
-from helpers import set_state
 
 
 def _rot(axis, angle):

@@ -78,7 +78,7 @@ def test_per_instance_arrays_validated(hawkmoth):
         warpmoth.Simulator(hawkmoth, batch=3, params={"numerics.nodes": [8, 8, 8]})
     with pytest.raises(SceneError, match="batch = 0"):
         warpmoth.Simulator(hawkmoth, batch=0)
-    with pytest.raises(SceneError, match="device = 'gpu7'"):
+    with pytest.raises(warpmoth.DeviceError, match="device = 'gpu7'"):
         warpmoth.Simulator(hawkmoth, device="gpu7")
     with pytest.raises(SceneError, match="zero discrete membrane area"):
         warpmoth.Simulator(hawkmoth.with_overrides({"numerics.nodes": 2}))

@@ -9,11 +9,47 @@ Library API::
     result = sim.run(periods=5)
 """
 
-from .model import Model, per_instance_keys
-from .scene import SCHEMA, Scene, SceneError, builtin_scenes, load_scene, parse_override
-from .simulator import Result, Simulator, State
-from .usd import export_usd  # pxr is imported only when called
+import importlib.util as _ilu
+import os as _os
+import sys as _sys
 
-__version__ = "0.1.0"
-__all__ = ["Model", "Result", "SCHEMA", "Scene", "SceneError", "Simulator", "State", "builtin_scenes",
-           "export_usd", "load_scene", "parse_override", "per_instance_keys"]
+
+def _source_tree_subpackages():
+    """From a source checkout the package's ``kernels/`` and ``scenes/`` sit at the repository top level (the
+    project's layout; pyproject maps them to warpmoth.kernels / warpmoth.scenes when installed).  When this warpmoth/
+    is imported from the checkout itself (python -m pytest, python -c "import warpmoth" at the root), load those
+    folders as the same subpackages, so the checkout behaves exactly as the installed package."""
+    here = _os.path.dirname(_os.path.abspath(__file__))
+    root = _os.path.dirname(here)
+    for sub in ("kernels", "scenes"):
+        name = f"{__name__}.{sub}"
+        init = _os.path.join(root, sub, "__init__.py")
+        if name in _sys.modules or _ilu.find_spec(name) is not None or not _os.path.exists(init):
+            continue
+        spec = _ilu.spec_from_file_location(name, init, submodule_search_locations=[_os.path.dirname(init)])
+        mod = _ilu.module_from_spec(spec)
+        _sys.modules[name] = mod
+        spec.loader.exec_module(mod)
+        setattr(_sys.modules[__name__], sub, mod)
+
+
+_source_tree_subpackages()
+
+from importlib.metadata import PackageNotFoundError as _NotFound  # noqa: E402
+from importlib.metadata import version as _version
+
+from . import errors  # noqa: E402
+from .errors import CheckpointError, DeviceError, ScanSpecError, SceneError, WarpmothError  # noqa: E402
+from .model import Model, per_instance_keys  # noqa: E402
+from .result import Result  # noqa: E402
+from .scene import SCHEMA, Scene, builtin_scenes, load_scene, parse_override  # noqa: E402
+from .simulator import Observation, Simulator, State  # noqa: E402
+from .usd import export_usd  # noqa: E402  (pxr is imported only when called)
+
+try:
+    __version__ = _version("warpmoth")  # one source: pyproject.toml
+except _NotFound:  # a source checkout that was never installed
+    __version__ = "0+unknown"
+__all__ = ["CheckpointError", "DeviceError", "Model", "Observation", "Result", "SCHEMA", "ScanSpecError", "Scene",
+           "SceneError", "Simulator", "State", "WarpmothError", "builtin_scenes", "errors", "export_usd", "load_scene",
+           "parse_override", "per_instance_keys"]

@@ -179,29 +179,6 @@ def flag_nonfinite_records(res: Result):
         res.status[b] = max(1, int(res.record_steps[int(np.argmax(bad[:, b]))]))
 
 
-def period_weights_from_steps(rec_steps: list[int], steps_per_period: int) -> np.ndarray:
-    """Quadrature weights of the records for the mean over the whole periods after the first (as Result.period_weights,
-    from the integer step numbers): composite Simpson, trapezoid for an odd number of intervals."""
-    steps = np.asarray(rec_steps)
-    n = steps[-1] // steps_per_period
-    start = steps_per_period if n >= 2 else 0
-    idx = np.nonzero((steps >= start) & (steps <= n * steps_per_period))[0]
-    w = np.zeros(len(steps))
-    m = len(idx) - 1
-    if m < 1:
-        w[idx] = 1.0
-        return w
-    ww = np.ones(m + 1)
-    if m % 2 == 0:
-        ww[1:-1:2], ww[2:-1:2] = 4.0, 2.0
-    else:
-        ww[0] = ww[-1] = 0.5
-    w[idx] = ww
-    return w
-
-
-
-
 def period_weights_from_steps(rec_steps, steps_per_period: int) -> np.ndarray:
     """Quadrature weights of the records for the mean over the whole periods after the first (as Result.period_weights,
     from the integer step numbers): composite Simpson, trapezoid for an odd number of intervals."""

@@ -17,16 +17,17 @@ import math
 import os
 import shutil
 import time as _time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
 import warp as wp
 
+from .checkpoint import RunCheckpoint
+from .errors import DeviceError
 from .kernels import backward_sweep, forward_sweep, scalar_types, thorax_dynamics
 from .kernels.data import Mode, device_types
 from .kernels.metrics import metrics
-from .checkpoint import RunCheckpoint
 from .model import Model
 from .recorder import Recorder
 from .result import Result, period_weights_from_steps  # noqa: F401  (Result re-exported)
@@ -53,9 +54,9 @@ def _check_device(device: str) -> str:
     _init_warp()
     names = [d.alias for d in wp.get_devices()]
     if device == "cuda" and not any(n.startswith("cuda") for n in names):
-        raise SceneError(f"device = 'cuda': no CUDA device available here (devices: {', '.join(names)})")
+        raise DeviceError(f"device = 'cuda': no CUDA device available here (devices: {', '.join(names)})")
     if device != "cuda" and device not in names:
-        raise SceneError(f"device = {device!r}: must be one of {', '.join(names + ['cuda'])}")
+        raise DeviceError(f"device = {device!r}: must be one of {', '.join(names + ['cuda'])}")
     return device
 
 

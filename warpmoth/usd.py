@@ -203,9 +203,8 @@ def validate_stage(path) -> list[str]:
 
 def preview(path, frame: float, out, elev: float = 25.0, azim: float = -60.0) -> Path:
     """Render the stage's meshes at time code ``frame`` with matplotlib (read from the stage, not the simulation)."""
-    from pxr import Usd, UsdGeom
-
     import matplotlib
+    from pxr import Usd, UsdGeom
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
