@@ -27,6 +27,17 @@ def per_instance_keys() -> list[str]:
     return [k for k, s in SCHEMA.items() if s.per_instance]
 
 
+def _has_bool(x) -> bool:
+    """Whether ``x`` (array, nested lists, scalar) holds a boolean anywhere (np.asarray would turn it into 1.0/0.0)."""
+    if isinstance(x, (bool, np.bool_)):
+        return True
+    if isinstance(x, np.ndarray):
+        return x.dtype == np.bool_ or (x.dtype == object and any(_has_bool(e) for e in x.reshape(-1)))
+    if isinstance(x, (list, tuple)):
+        return any(_has_bool(e) for e in x)
+    return False
+
+
 def _check_array(key: str, arr: np.ndarray, batch: int) -> np.ndarray:
     """Validate a per-instance array for ``key`` (every element against the schema rule)."""
     if key not in SCHEMA:
@@ -37,7 +48,13 @@ def _check_array(key: str, arr: np.ndarray, batch: int) -> np.ndarray:
     if not s.per_instance:
         raise SceneError(f"scene key '{key}' is not per-instance (it is the same for the whole batch); "
                          f"per-instance keys: {', '.join(per_instance_keys())}")
-    a = np.asarray(arr, dtype=np.float64)
+    if _has_bool(arr):
+        raise SceneError(f"per-instance values for '{key}': booleans are not numbers: must be {s.rule}")
+    try:
+        a = np.asarray(arr, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise SceneError(f"per-instance values for '{key}': not an array of numbers (batch {batch}): must be "
+                         f"{s.rule}") from None
     if s.kind == "float":
         want = (batch,)
     elif s.kind == "vec3":

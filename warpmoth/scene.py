@@ -160,15 +160,22 @@ SCHEMA: dict[str, Spec] = {
 
 
 def _flatten(d: dict, prefix: str = "") -> dict[str, Any]:
+    """Dotted keys of a nested table.  A key reached twice (a quoted dotted key ``"wing.span" = ...`` and the table
+    ``[wing] span = ...``) is refused: which of the two values wins would otherwise be silent."""
     out = {}
     for k, v in d.items():
         key = f"{prefix}{k}"
         if isinstance(v, dict):
             if not v:
                 raise SceneError(f"scene table '{key}' is empty: remove it or give keys from {sorted(_children(key))}")
-            out.update(_flatten(v, key + "."))
+            items = _flatten(v, key + ".").items()
         else:
-            out[key] = v
+            items = [(key, v)]
+        for kk, vv in items:
+            if kk in out:
+                raise SceneError(f"scene key '{kk}' is given twice (e.g. as a quoted dotted key and in a table): "
+                                 "give it once")
+            out[kk] = vv
     return out
 
 
@@ -196,7 +203,7 @@ def coerce_value(key: str, value: Any) -> Any:
     if key not in SCHEMA:
         near = difflib.get_close_matches(key, SCHEMA.keys(), n=3)
         hint = f" (did you mean {', '.join(near)}?)" if near else f"; allowed keys: {', '.join(sorted(SCHEMA))}"
-        raise SceneError(f"unknown scene key '{key}' = {value!r}{hint}")
+        raise SceneError(f"unknown scene key '{key}'{hint}")  # the value is not echoed: it may be a secret
     s = SCHEMA[key]
     bad = f"scene key '{key}' = {value!r}: must be {s.rule}" + (f" ({s.unit})" if s.unit else "")
     if s.kind == "float":
