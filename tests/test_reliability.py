@@ -82,6 +82,20 @@ def test_api_params_refuse_booleans(hawkmoth, values):
         warpmoth.Simulator(hawkmoth, batch=2, params={"wing.leading_edge.mass_fraction": values})
 
 
+def test_initial_state_of_another_batch_or_precision_is_refused():
+    sc = warpmoth.load_scene("hawkmoth", OVR)
+    sim = warpmoth.Simulator(sc, batch=2)
+    with pytest.raises(SceneError, match="a State of batch 1, this simulator has batch 2"):
+        sim.run(periods=0.1, initial=warpmoth.Simulator(sc, batch=1).initial_state())  # old: zero quaternion for #1
+    with pytest.raises(SceneError, match="a State of batch 3, this simulator has batch 2"):
+        sim.run(periods=0.1, initial=warpmoth.Simulator(sc, batch=3).initial_state())
+    with pytest.raises(SceneError, match="another precision"):
+        sim.run(periods=0.1, initial=warpmoth.Simulator(sc.with_overrides({"numerics.precision": "float32"}),
+                                                        batch=2).initial_state())
+    with pytest.raises(SceneError, match="instance 0 has the quaternion \\[0.0, 0.0, 0.0, 0.0\\]"):
+        sim.run(periods=0.1, initial=warpmoth.State(2, sim.device, sim.S))
+
+
 def _stopped_run(tmp_path, **kw):
     from warpmoth.simulator import RunInterrupted
 
@@ -92,8 +106,128 @@ def _stopped_run(tmp_path, **kw):
     return sc, ck
 
 
+def test_forged_or_truncated_checkpoint_is_refused(tmp_path):
+    """A checkpoint with the right keys but a position moved by 1000 m, or a truncated one, fails its sha256 (old
+    code: resumed from the forged state silently)."""
+    sc, ck = _stopped_run(tmp_path)
+    d = dict(np.load(ck))
+    d["state_p"] = d["state_p"] + 1000.0
+    np.savez(ck, **d)
+    with pytest.raises(SceneError, match="fails its checksum") as e:  # a CheckpointError
+        warpmoth.Simulator(sc).run(periods=1, record_every=5, checkpoint=ck)
+    assert e.value.corrupt
+    ck.write_bytes(ck.read_bytes()[:200])
+    with pytest.raises(SceneError, match="not a readable .npz"):
+        warpmoth.Simulator(sc).run(periods=1, record_every=5, checkpoint=ck)
+
+
+# ----------------------------------------------------------------------------------------------------------- B
 RUN = ["run", "hawkmoth", "--periods", "1", "--record-every", "5", "--quiet", "--set", "numerics.nodes=8",
        "--set", "numerics.steps_per_period=40"]
+
+
+def test_checkpoint_survives_until_every_output_is_written(tmp_path, monkeypatch, capsys):
+    """A failure (signal) while writing the outputs, after the simulation and the tethered twin: the checkpoints are
+    still there and the rerun writes the outputs from them without stepping again; they go once all is written."""
+    ref = tmp_path / "ref"
+    assert main(RUN + ["--out", str(ref)]) in (None, 0)
+    out = tmp_path / "out"
+
+    class Killed(BaseException):
+        pass
+
+    def killed(self, path):
+        raise Killed("signal while writing the trajectory (injected)")
+
+    monkeypatch.setattr(warpmoth.Result, "save_npz", killed)
+    with pytest.raises(Killed):
+        main(RUN + ["--out", str(out)])
+    monkeypatch.undo()
+    assert (out / "checkpoint.npz").exists() and (out / "checkpoint_tethered.npz").exists()
+    capsys.readouterr()
+    stepped = []
+    real_advance = warpmoth.Simulator.advance
+    monkeypatch.setattr(warpmoth.Simulator, "advance", lambda self, *a, **k: stepped.append(1) or real_advance(self, *a, **k))
+    assert main(RUN + ["--out", str(out)]) in (None, 0)
+    assert "at step 40" in capsys.readouterr().out
+    assert not stepped  # nothing simulated again
+    assert sorted(p.name for p in out.iterdir()) == ["summary.json", "trajectory.npz"]
+    a, b = np.load(ref / "trajectory.npz"), np.load(out / "trajectory.npz")
+    for k in a.files:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    sa, sb = json.loads((ref / "summary.json").read_text()), json.loads((out / "summary.json").read_text())
+    sa.pop("wall_time_s"), sb.pop("wall_time_s")
+    assert sa == sb
+
+
+def test_outputs_are_atomic_and_never_written_through_a_symlink(tmp_path, monkeypatch):
+    res = warpmoth.Simulator(warpmoth.load_scene("hawkmoth", OVR)).run(periods=0.25, record_every=5)
+    path = tmp_path / "trajectory.npz"
+    res.save_npz(path)
+    good = path.read_bytes()
+
+    def torn(f, **arrays):  # writes half a file, then the process "dies"
+        if isinstance(f, (str, os.PathLike)):
+            f = open(f, "wb")
+        f.write(b"PK\x03\x04 half a zip")
+        f.flush()
+        raise OSError("disk full (injected)")
+
+    monkeypatch.setattr(np, "savez_compressed", torn)
+    with pytest.raises(OSError, match="injected"):
+        res.save_npz(path)
+    monkeypatch.undo()
+    assert path.read_bytes() == good and sorted(os.listdir(tmp_path)) == ["trajectory.npz"]
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious")
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "summary.json").symlink_to(victim)
+    assert main(RUN + ["--out", str(out)]) == 2
+    assert victim.read_text() == "precious"
+
+
+def test_summary_is_strict_json_without_gravity(tmp_path):
+    out = tmp_path / "g0"
+    assert main(RUN + ["--out", str(out), "--set", "environment.gravity=[0.0, 0.0, 0.0]"]) in (None, 0)
+
+    def refuse(c):
+        raise ValueError(f"non-standard JSON constant {c}")
+
+    s = json.loads((out / "summary.json").read_text(), parse_constant=refuse)
+    assert s["lift_to_weight"] == [None] and s["tethered"]["lift_to_weight"] == [None]
+    assert isinstance(s["mean_lift_N"][0], float)
+
+
+@pytest.mark.parametrize("content", [b"", b"not a zip file at all"])
+def test_corrupt_checkpoint_is_moved_aside_and_the_run_starts_over(tmp_path, capsys, content):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "checkpoint.npz").write_bytes(content)
+    assert main(RUN + ["--out", str(out), "--no-tethered"]) in (None, 0)
+    err = capsys.readouterr().err
+    assert ("is an empty file" if not content else "not a readable .npz") in err and "starting over" in err
+    bad = [p for p in out.iterdir() if p.name.startswith("checkpoint.npz.bad-")]
+    assert len(bad) == 1 and bad[0].read_bytes() == content
+    assert (out / "summary.json").exists() and not (out / "checkpoint.npz").exists()
+
+
+def test_checkpoint_of_another_run_names_restart(tmp_path, capsys):
+    out = tmp_path / "out"
+    _, ck = _stopped_run(out.mkdir() or out)  # a checkpoint of a run with other arguments
+    assert main(RUN + ["--out", str(out), "--no-tethered"]) == 2
+    assert "--restart" in capsys.readouterr().err and ck.exists()
+    assert main(RUN + ["--out", str(out), "--no-tethered", "--restart"]) in (None, 0)
+    assert (out / "summary.json").exists() and not ck.exists()
+
+
+def test_usd_path_is_validated_before_simulating(tmp_path, monkeypatch, capsys):
+    def never(*a, **k):
+        raise AssertionError("simulated before validating --usd")
+
+    monkeypatch.setattr(warpmoth.Simulator, "run", never)
+    assert main(RUN + ["--out", str(tmp_path / "o"), "--usd", str(tmp_path / "moth.txt")]) == 2
+    assert "extension must be .usd, .usda or .usdc" in capsys.readouterr().err
 
 
 def test_unknown_key_message_names_the_key_not_the_value(tmp_path):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -52,33 +53,52 @@ if click is not None:
     @click.option("--fps", default=0.0, show_default=True, help="USD frame rate (0: one frame per recorded step)")
     @click.option("--tethered/--no-tethered", default=True, show_default=True,
                   help="for a free-flight scene, also run it tethered and report the tethered lift")
+    @click.option("--restart", is_flag=True, help="discard the checkpoints in OUT (of an earlier, interrupted run) "
+                                                  "and start over")
     @click.option("--quiet", is_flag=True, help="no progress bar")
     def run(scene_name, periods, batch, device, out, record_every, snapshots, sets, usd, usd_instances, fps, tethered,
-            quiet):
-        """Simulate SCENE and write OUT/summary.json and OUT/trajectory.npz (and a USD stage with --usd)."""
+            restart, quiet):
+        """Simulate SCENE and write OUT/summary.json and OUT/trajectory.npz (and a USD stage with --usd).
+
+        The run is checkpointed in OUT/checkpoint.npz (and OUT/checkpoint_tethered.npz for the tethered twin); the
+        checkpoints are removed only once every output is written, so the same command after an interruption resumes
+        (or, if the simulation had finished, just writes the outputs)."""
+        from ._io import atomic_write_text, check_not_symlink, dumps_strict
         from .simulator import Simulator
 
         sc = _scene(scene_name, sets)
+        outdir = Path(out)
+        traj_path, summary_path = outdir / "trajectory.npz", outdir / "summary.json"
+        ck, ck_t = outdir / "checkpoint.npz", outdir / "checkpoint_tethered.npz"
+        twin = tethered and sc["thorax.mode"] == "free"
+        # everything that could fail after the simulation is checked before it
+        for p in (traj_path, summary_path, ck, ck_t):
+            check_not_symlink(p)
+        if outdir.exists() and not outdir.is_dir():
+            raise SceneError(f"--out '{outdir}': exists and is not a folder")
         sim = Simulator(sc, batch=batch, device=device)
         nodes = None
         if usd:
+            _check_usd_path(Path(usd))
             nodes = _instances(usd_instances, batch)
             if fps < 0 or fps != fps:
                 raise SceneError(f"--fps = {fps}: must be >= 0")
             if fps > 0:
                 record_every = max(1, int(round(1.0 / (fps * float(sim.model.dt[nodes[0]])))))
-        outdir = Path(out)
         outdir.mkdir(parents=True, exist_ok=True)
-        res = sim.run(periods=periods, record_every=record_every, snapshots=snapshots or None, progress=not quiet,
-                      record_nodes=nodes, checkpoint=outdir / "checkpoint.npz")
-        if getattr(sim, "resumed_from_step", None):
-            click.echo(f"resumed from the checkpoint at step {sim.resumed_from_step}")
-        if usd:
-            from .usd import export_usd
-
-            export_usd(res, usd, fps=fps or None)
-            click.echo(f"wrote {usd} ({len(nodes)} instances, {res.time.shape[0]} frames)")
-        res.save_npz(outdir / "trajectory.npz")
+        if restart:
+            for p in (ck, ck_t):
+                if p.exists():
+                    p.unlink()
+                    click.echo(f"--restart: removed {p}", err=True)
+        kw = dict(periods=periods, record_every=record_every, progress=not quiet, keep_checkpoint=True)
+        res = _run_resumable(sim, ck, snapshots=snapshots or None, record_nodes=nodes, **kw)
+        tres = None
+        if twin:
+            tsim = Simulator(sc.with_overrides({"thorax.mode": "tethered"}), batch=batch, device=device)
+            tres = _run_resumable(tsim, ck_t, **kw)
+        # outputs: each written atomically; results first, the USD stage last; the checkpoints go only at the end
+        res.save_npz(traj_path)
         summary = {"scene": sc.name, "source": sc.source, "device": device, "batch": batch, "periods": periods,
                    "precision": sc["numerics.precision"], "nodes": sc["numerics.nodes"],
                    "steps_per_period": sc["numerics.steps_per_period"], **res.summary(),
@@ -86,14 +106,77 @@ if click is not None:
                              "force": "N", "power": "W"},
                    "notes": "means over whole flapping periods after the first; lift = vertical (world z) aerodynamic "
                             "force of both wings; aerodynamic power = power given to the air; mechanical power = "
-                            "flapping joints + strain field + root pitch"}
-        if tethered and sc["thorax.mode"] == "free":
-            tsc = sc.with_overrides({"thorax.mode": "tethered"})
-            tres = Simulator(tsc, batch=batch, device=device).run(periods=periods, record_every=record_every)
+                            "flapping joints + strain field + root pitch; null = not defined (e.g. lift_to_weight "
+                            "without gravity)"}
+        if tres is not None:
             summary["tethered"] = tres.aero_summary()
-        (outdir / "summary.json").write_text(json.dumps(summary, indent=2))
-        click.echo(f"wrote {outdir / 'summary.json'} and {outdir / 'trajectory.npz'} "
+        atomic_write_text(summary_path, dumps_strict(summary, indent=2) + "\n")
+        click.echo(f"wrote {summary_path} and {traj_path} "
                    f"({res.time.shape[0]} records x {batch} instances, {res.wall_time:.2f} s)")
+        if usd:
+            _export_usd_atomic(res, Path(usd), fps or None)
+            click.echo(f"wrote {usd} ({len(nodes)} instances, {res.time.shape[0]} frames)")
+        for p in (ck, ck_t):
+            p.unlink(missing_ok=True)
+
+
+def _run_resumable(sim, ck: Path, **kw):
+    """sim.run with checkpoint ``ck``: a corrupt checkpoint is moved aside (``<name>.bad-<time>``) and the run starts
+    over, saying so; one of a different run is an error that names --restart."""
+    from .simulator import CheckpointError
+
+    try:
+        res = sim.run(checkpoint=ck, **kw)
+    except CheckpointError as e:
+        if not e.corrupt:
+            raise SceneError(f"{e}; or rerun with --restart to discard it") from None
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        bad = ck.with_name(f"{ck.name}.bad-{stamp}")
+        k = 1
+        while bad.exists() or bad.is_symlink():
+            bad, k = ck.with_name(f"{ck.name}.bad-{stamp}-{k}"), k + 1
+        os.replace(ck, bad)
+        click.echo(f"warpmoth: warning: {e}: moved it to {bad} and starting over", err=True)
+        res = sim.run(checkpoint=ck, **kw)
+    step = getattr(sim, "resumed_from_step", None)
+    if step:
+        click.echo(f"resumed from the checkpoint {ck} at step {step}")
+    return res
+
+
+def _check_usd_path(path: Path):
+    """What export_usd would refuse after the simulation, checked before it."""
+    from ._io import check_not_symlink
+
+    if path.suffix not in (".usd", ".usda", ".usdc"):
+        raise SceneError(f"--usd '{path}': the extension must be .usd, .usda or .usdc")
+    check_not_symlink(path, "USD stage")
+    if not path.parent.is_dir() and str(path.parent):
+        raise SceneError(f"--usd '{path}': the folder '{path.parent}' does not exist")
+    from .usd import _pxr
+
+    _pxr()  # usd-core installed (a named error otherwise)
+
+
+def _export_usd_atomic(res, path: Path, fps):
+    """export_usd into a private temporary folder beside ``path``, then rename the stage into place."""
+    import shutil
+    import tempfile
+
+    from ._io import check_not_symlink, fsync_dir
+    from .usd import export_usd
+
+    tmpdir = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent if str(path.parent) else "."))
+    try:
+        tmp = tmpdir / path.name
+        export_usd(res, tmp, fps=fps)
+        with open(tmp, "rb+") as f:
+            os.fsync(f.fileno())
+        check_not_symlink(path, "USD stage")
+        os.replace(tmp, path)
+        fsync_dir(path.parent if str(path.parent) else Path("."))
+    finally:
+        shutil.rmtree(tmpdir, ignore_errors=True)
 
 
 def _instances(text: str, batch: int) -> list[int]:

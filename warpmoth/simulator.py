@@ -33,6 +33,45 @@ _initialised = False
 class RunInterrupted(RuntimeError):
     """Raised by the test hook ``_stop_after_records`` of Simulator.run (simulates a killed run)."""
 
+
+class CheckpointError(SceneError):
+    """A checkpoint that cannot be resumed from.  ``corrupt``: unreadable, truncated or failing its checksum (no use
+    keeping it in place); otherwise it is intact but belongs to a different run."""
+
+    def __init__(self, msg: str, corrupt: bool):
+        super().__init__(msg)
+        self.corrupt = corrupt
+
+
+def _checkpoint_digest(arrays: dict) -> str:
+    """sha256 over every array of a checkpoint (name, dtype, shape, bytes), the run key included."""
+    h = hashlib.sha256()
+    for k in sorted(arrays):
+        v = np.ascontiguousarray(arrays[k])
+        h.update(json.dumps([k, v.dtype.str, list(v.shape)]).encode())
+        h.update(v.tobytes())
+    return h.hexdigest()
+
+
+def _load_checkpoint(ck: Path, key: str) -> dict:
+    """The arrays of checkpoint ``ck``, verified: readable, complete, checksum and run key (CheckpointError)."""
+    try:
+        size = ck.stat().st_size
+        with np.load(ck, allow_pickle=False) as z:
+            d = {k: z[k] for k in z.files}
+    except Exception as e:
+        what = "an empty file" if ck.exists() and ck.stat().st_size == 0 else f"not a readable .npz ({type(e).__name__}: {e})"
+        raise CheckpointError(f"checkpoint '{ck}' is {what}", corrupt=True) from None
+    digest = d.pop("digest", None)
+    need = {"key", "step", "next_record", "peak_lam"} | {f"state_{f}" for f in ("p", "q", "eta", "t", "step", "status")}
+    if digest is None or not need <= set(d) or str(digest) != _checkpoint_digest(d):
+        raise CheckpointError(f"checkpoint '{ck}' ({size} bytes) fails its checksum: truncated, modified or not "
+                              "written by this version of warpmoth", corrupt=True)
+    if str(d["key"]) != key:
+        raise CheckpointError(f"checkpoint '{ck}' belongs to a different run (scene, batch, parameters, periods or "
+                              "recording differ): remove it (CLI: --restart) or use another output folder", corrupt=False)
+    return d
+
 if not os.environ.get("WARPMOTH_VERBOSE"):
     wp.config.log_level = wp.LOG_WARNING  # no per-module load lines; WARPMOTH_VERBOSE=1 shows them
 
@@ -186,7 +225,10 @@ class Result:
         return out
 
     def save_npz(self, path):
-        np.savez_compressed(path, **self.arrays())
+        """Compressed .npz of :meth:`arrays`, written atomically (never a truncated file; a symlink is refused)."""
+        from ._io import atomic_savez
+
+        atomic_savez(path, compressed=True, **self.arrays())
 
     def period_weights(self) -> np.ndarray:
         """[T, B] quadrature weights of the mean over the whole flapping periods after the first, [1/f, n/f]
@@ -479,11 +521,36 @@ class Simulator:
 
     @staticmethod
     def _save_checkpoint(path: Path, key: str, a: State, step: int, next_record: int, peak_lam, lists: dict):
+        """Atomic (unique temporary file, fsync, rename), with a sha256 of every array verified on load."""
+        from ._io import atomic_savez
+
         arrays = {f"state_{k}": v for k, v in a.numpy().items()}
         arrays.update({name: np.stack(lst) for name, lst in lists.items() if lst})
-        tmp = path.with_name(path.name + ".tmp.npz")
-        np.savez(tmp, key=np.array(key), step=step, next_record=next_record, peak_lam=peak_lam, **arrays)
-        os.replace(tmp, path)
+        arrays.update(key=np.array(key), step=np.array(step), next_record=np.array(next_record),
+                      peak_lam=np.asarray(peak_lam))
+        atomic_savez(path, digest=np.array(_checkpoint_digest(arrays)), what="checkpoint", **arrays)
+
+    def _check_initial(self, initial):
+        """Refuse an ``initial`` state that is not a State of this simulator's batch and precision, or whose (finite)
+        quaternions are not unit."""
+        B = self.model.batch
+        if not isinstance(initial, State):
+            raise SceneError(f"initial = {type(initial).__name__}: must be a State (e.g. Simulator.initial_state())")
+        ref = State(1, self.device, self.S)
+        for f in ("p", "q", "eta", "t", "step", "status"):
+            arr = getattr(initial, f)
+            if arr.shape[0] != B:
+                raise SceneError(f"initial: a State of batch {arr.shape[0]}, this simulator has batch {B}")
+            if arr.dtype != getattr(ref, f).dtype:
+                raise SceneError(f"initial: State.{f} has dtype {arr.dtype.__name__}, this simulator runs in "
+                                 f"{self.model.precision} (a State of another precision)")
+        q = initial.q.numpy().astype(np.float64)
+        with np.errstate(invalid="ignore"):  # non-finite instances are allowed: the step flags them as diverged
+            bad = np.isfinite(q).all(axis=1) & (np.abs(np.linalg.norm(q, axis=1) - 1.0) > 1e-3)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise SceneError(f"initial: instance {i} has the quaternion {q[i].tolist()}: must be a unit quaternion "
+                             "(w, x, y, z), e.g. from Simulator.initial_state()")
 
     @staticmethod
     def _aero_world(st: dict, o: dict):
@@ -511,13 +578,19 @@ class Simulator:
     def run(self, periods: float = 5, record_every: int = 1, snapshots: int | list[int] | None = None,
             progress: bool | Callable[[int, int], None] = False, initial: State | None = None,
             record_nodes: list[int] | None = None, use_graph: bool = True, checkpoint=None,
-            checkpoint_every: int = 100, _stop_after_records: int | None = None) -> Result:
+            checkpoint_every: int = 100, keep_checkpoint: bool = False,
+            _stop_after_records: int | None = None) -> Result:
         """Integrate ``periods`` flapping periods (periods * steps_per_period steps) and record every ``record_every``
         steps.  ``snapshots``: record indices (or a count, spread evenly) at which the Lambda field is stored.
         ``record_nodes``: instance indices whose node poses and Lambda are kept at every record (USD export).
         ``checkpoint``: a .npz path; the state and the records so far are saved there every ``checkpoint_every``
         records (atomically), and a run started with the same arguments and an existing checkpoint resumes from it
-        (the result equals an uninterrupted run's); the file is removed when the run completes."""
+        (the result equals an uninterrupted run's); the file is removed when the run completes, unless
+        ``keep_checkpoint``: then the complete run is checkpointed and the caller removes the file once it has written
+        its outputs (a rerun before that rebuilds the result from the checkpoint without stepping).  A checkpoint that
+        is unreadable, fails its sha256 or belongs to other arguments raises CheckpointError."""
+        if initial is not None:
+            self._check_initial(initial)
         nsteps, rec_steps = self._record_steps(periods, record_every)
         T = len(rec_steps)
         if snapshots is None:
@@ -550,11 +623,8 @@ class Simulator:
         key = self._run_key(periods, record_every, sorted(snap), record_nodes, initial)
         lists = {**{f"rec_{k}": v for k, v in recs.items()}, "node_R": node_R, "node_p": node_p, "node_lam": node_lam,
                  "snaps": snaps, "snap_t": snap_t}
-        if ck is not None and ck.exists():
-            d = np.load(ck, allow_pickle=False)
-            if str(d["key"]) != key:
-                raise SceneError(f"checkpoint '{ck}' belongs to a different run (scene, batch, parameters, periods or "
-                                 "recording differ): remove it or use another output folder")
+        if ck is not None and (ck.exists() or ck.is_symlink()):
+            d = _load_checkpoint(ck, key)
             for f in ("p", "q", "eta", "t", "step", "status"):
                 getattr(a, f).assign(d[f"state_{f}"])
             step, start_ri, peak_lam = int(d["step"]), int(d["next_record"]), d["peak_lam"].copy()
@@ -600,9 +670,12 @@ class Simulator:
                 self._save_checkpoint(ck, key, a, step, ri + 1, np.maximum(peak_lam, acc.numpy()[:, 7:10]), lists)
             if stop:
                 raise RunInterrupted(f"stopped after {ri + 1} records (test hook)")
-        if ck is not None:
-            ck.unlink(missing_ok=True)
         peak_lam = np.maximum(peak_lam, acc.numpy()[:, 7:10].astype(np.float64))
+        if ck is not None:
+            if not keep_checkpoint:
+                ck.unlink(missing_ok=True)
+            elif start_ri < T:  # complete: a rerun rebuilds the result from it
+                self._save_checkpoint(ck, key, a, step, T, peak_lam, lists)
         wall = _time.perf_counter() - t0
         status = a.status.numpy()
         J = np.stack(recs["joint"])
