@@ -69,11 +69,142 @@ def _counting():
 
 
 # ----------------------------------------------------------------------------------------------------------- A1
+def test_resume_with_reordered_parameters_keeps_designs_and_metrics_together(reference, tmp_path):
+    """Resume a half-done store with the two [parameters] entries swapped: every design's metrics belong to its own
+    parameter values and the store equals the uninterrupted one (old code: 2 of 6 designs carried other values')."""
+    store = tmp_path / "half.zarr"
+    with pytest.raises(ScanInterrupted):
+        run_scan(spec(), store, stop_after_batches=1)
+    swapped = spec(params=(ALPHA, PHASE))
+    assert swapped.fingerprint() == spec().fingerprint()
+    computed, cb = _counting()
+    ds = run_scan(swapped, store, progress=cb)
+    assert sum(computed) == 4  # the finished batch is kept, not recomputed
+    assert _by_design(ds) == _by_design(reference[1])
+    _equal(reference[1], ds)
+
+
+def test_resume_rewrites_wrong_coordinates_from_the_spec(reference, tmp_path):
+    """A deleted coordinate chunk (NaN parameter values in the old code) and a corrupted one are rewritten from the
+    spec on resume; metrics stay intact."""
+    store = _copy(reference, tmp_path)
+    (store / PHASE[0] / "c" / "1").unlink()
+    zarr.open_group(str(store), mode="r+")[ALPHA[0]][4:6] = [99.0, 98.0]
+    computed, cb = _counting()
+    ds = run_scan(spec(), store, progress=cb)
+    _equal(reference[1], ds)
+    assert sum(computed) == 0  # the metrics were intact: only the coordinates are rewritten
+
+
+# ----------------------------------------------------------------------------------------------------------- A2
+@pytest.mark.parametrize("damage", ["delete", "swap", "garbage", "delete_checksum"])
+def test_damaged_metric_chunks_are_detected_and_recomputed(reference, tmp_path, damage):
+    """A finished store with one metric chunk deleted / two swapped / one overwritten with garbage / a checksum
+    chunk deleted: the rerun recomputes exactly the affected batches and the store equals the uninterrupted one
+    (old code: 'all done', NaN or swapped metrics with status 0)."""
+    store = _copy(reference, tmp_path)
+    c = store / "mean_lift_N" / "c"
+    if damage == "delete":
+        (c / "1").unlink()
+        expect = 2
+    elif damage == "swap":
+        os.replace(c / "0", c / "tmp"), os.replace(c / "1", c / "0"), os.replace(c / "tmp", c / "1")
+        expect = 4
+    elif damage == "garbage":
+        (c / "2").write_bytes(b"\x28\xb5\x2f\xfd garbage")
+        expect = 2
+    else:
+        (store / "checksum" / "c" / "0").unlink()
+        expect = 2
+    computed, cb = _counting()
+    ds = run_scan(spec(), store, progress=cb)
+    assert sum(computed) == expect
+    _equal(reference[1], ds)
+
+
+def test_cli_verify_reports_and_repairs(reference, tmp_path, capsys):
+    store = _copy(reference, tmp_path)
+    (store / "mean_lift_N" / "c" / "1").unlink()
+    assert main(["scan", "--verify", str(store), "--check-only", "--quiet"]) == 1
+    out = capsys.readouterr().out
+    assert "failed their checksum (designs 2-3)" in out and "not repaired" in out
+    assert main(["scan", "--verify", str(store), "--quiet"]) in (None, 0)
+    out = capsys.readouterr().out
+    assert "designs 2-3" in out and "recomputed" in out
+    _equal(reference[1], ScanStore(store).open())
+    assert main(["scan", "--verify", str(store), "--check-only", "--quiet"]) == 0
+    assert "no damage found (6 of 6 designs done and intact)" in capsys.readouterr().out
+
+
+# ----------------------------------------------------------------------------------------------------------- A3
+def test_second_writer_is_refused_with_a_clear_message(tmp_path):
+    store = tmp_path / "s.zarr"
+    with ScanStore(store).lock():  # another writer holds the store
+        with pytest.raises(SceneError, match="being written by another warpmoth process .*s.zarr.lock"):
+            run_scan(spec(), store)
+    assert not store.exists()
+
+
+def test_creation_is_atomic_and_leaves_a_users_folder_alone(tmp_path, monkeypatch):
+    """A creation that fails half-way leaves no store and no temporary folder; a user's own '<store>.creating'
+    folder is never deleted (old code: shutil.rmtree on that fixed name)."""
+    user = tmp_path / "s.zarr.creating"
+    user.mkdir()
+    (user / "notes.txt").write_text("mine")
+    real = xr.Dataset.to_zarr
+
+    def failing(self, path, *a, **k):
+        real(self, path, *a, **k)
+        raise OSError("disk full (injected)")
+
+    monkeypatch.setattr(xr.Dataset, "to_zarr", failing)
+    with pytest.raises(OSError, match="injected"):
+        run_scan(spec(), tmp_path / "s.zarr")
+    monkeypatch.undo()
+    assert not (tmp_path / "s.zarr").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.zarr.creating", "s.zarr.lock"]
+    assert (user / "notes.txt").read_text() == "mine"
+
+
+def test_concurrent_cli_scans_on_one_new_store(reference, tmp_path):
+    """Two `warpmoth scan` processes started together on the same new store: no traceback, each either finishes or
+    exits 2 naming the lock, and the store equals the uninterrupted one."""
+    spec_file = tmp_path / "spec.toml"
+    spec_file.write_text('scene = "hawkmoth"\nperiods = 1\nbatch = 2\nmetrics = ["mean_lift_N", '
+                         '"peak_flapping_torque_Nm"]\n[overrides]\n"thorax.mode" = "tethered"\n"numerics.nodes" = 8\n'
+                         '"numerics.steps_per_period" = 40\n[parameters]\n'
+                         '"kinematics.torsion.phase_deg" = { values = [60.0, 90.0, 120.0] }\n'
+                         '"kinematics.torsion.alpha1" = { min = 10.0, max = 20.0, count = 2 }\n')
+    store = tmp_path / "c.zarr"
+    cmd = [sys.executable, "-m", "warpmoth.cli", "scan", str(spec_file), "--out", str(store), "--quiet"]
+    procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=tmp_path) for _ in range(2)]
+    outs = [p.communicate(timeout=300) for p in procs]
+    for p, (o, e) in zip(procs, outs):
+        assert b"Traceback" not in e, e.decode()[-2000:]
+        assert p.returncode == 0 or (p.returncode == 2 and b"being written by another" in e), e.decode()
+    assert any(p.returncode == 0 for p in procs)
+    if any(p.returncode == 2 for p in procs):
+        assert main(["scan", str(spec_file), "--out", str(store), "--quiet"]) in (None, 0)
+    _equal(reference[1], ScanStore(store).open())
+
+
+# ----------------------------------------------------------------------------------------------------------- A5
 def test_duplicate_scene_key_is_refused(tmp_path):
     p = tmp_path / "dup.toml"
     p.write_text('"wing.span" = 0.9\n[wing]\nspan = 0.05\n')
     with pytest.raises(SceneError, match="'wing.span' is given twice"):
         warpmoth.load_scene(p)
+
+
+@pytest.mark.parametrize("rng,needle", [
+    ({"values": [True, 0.5]}, "True is not a number"),
+    ({"values": [[0.1, 0.2], [0.3]]}, r"\[0.1, 0.2\] is not a number"),
+    ({"values": ["0.5"]}, "'0.5' is not a number"),
+    ({"min": False, "max": 0.9, "count": 2}, "min and max must be finite"),
+])
+def test_scan_values_must_be_flat_numbers(rng, needle):
+    with pytest.raises(SceneError, match=needle):
+        spec(params=(("wing.leading_edge.mass_fraction", rng),))
 
 
 @pytest.mark.parametrize("values", [[True, False], np.array([True, False]), [0.3, True]])
@@ -247,3 +378,40 @@ class _Payload:
         return (Path.touch, (Path(self.marker),))
 
 
+@pytest.mark.parametrize("fmt", [2, 3])
+def test_store_naming_a_pickle_codec_is_refused_without_running_code(tmp_path, monkeypatch, fmt):
+    """A crafted store whose metadata names the pickle codec (object dtype; chunk = a pickle that creates a file) is
+    refused with a message before xarray/zarr decode anything, even with numcodecs' own pickle guard (>= 0.16.6)
+    switched off.  (Old code, same setting: the v2 store's pickle ran when the store was opened.)"""
+    numcodecs = pytest.importorskip("numcodecs")
+    import numcodecs.pickles
+
+    monkeypatch.setattr(numcodecs.pickles, "ALLOW_UNSAFE_PICKLE_DECODE", True, raising=False)
+    marker = tmp_path / "pwned"
+    store = tmp_path / "evil.zarr"
+    (store / "mean_lift_N").mkdir(parents=True)
+    attrs = {"warpmoth_fingerprint": "x", "warpmoth_store_format": 2, "batch": 1}
+    blob = pickle.dumps(np.array([_Payload(marker)], dtype=object))
+    if fmt == 2:
+        (store / ".zgroup").write_text('{"zarr_format": 2}')
+        (store / ".zattrs").write_text(json.dumps(attrs))
+        (store / "mean_lift_N" / ".zarray").write_text(json.dumps(
+            {"zarr_format": 2, "shape": [1], "chunks": [1], "dtype": "|O", "compressor": None, "fill_value": None,
+             "order": "C", "filters": [{"id": "vlen-utf8"}, {"id": "pickle", "protocol": 5}],  # see hdmf-zarr#385
+             "dimension_separator": "."}))
+        (store / "mean_lift_N" / ".zattrs").write_text('{"_ARRAY_DIMENSIONS": ["design"]}')
+        (store / "mean_lift_N" / "0").write_bytes(blob)
+    else:
+        (store / "zarr.json").write_text(json.dumps({"zarr_format": 3, "node_type": "group", "attributes": attrs}))
+        (store / "mean_lift_N" / "zarr.json").write_text(json.dumps(
+            {"zarr_format": 3, "node_type": "array", "shape": [1], "data_type": "float64",
+             "chunk_grid": {"name": "regular", "configuration": {"chunk_shape": [1]}},
+             "chunk_key_encoding": {"name": "default"}, "fill_value": 0.0,
+             "codecs": [{"name": "numcodecs.pickle", "configuration": {}}], "dimension_names": ["design"]}))
+        (store / "mean_lift_N" / "c").mkdir()
+        (store / "mean_lift_N" / "c" / "0").write_bytes(blob)
+    for action in (lambda: ScanStore(store).open(), lambda: run_scan(spec(), store)):
+        with pytest.raises(SceneError, match="pickle.*refusing to open it"):
+            action()
+    assert main(["scan-plot", str(store), "--out", str(tmp_path / "p.png")]) == 2
+    assert not marker.exists()

@@ -224,8 +224,14 @@ if click is not None:
 if click is not None:
 
     @cli.command()
-    @click.argument("spec_file", type=click.Path(dir_okay=False))
-    @click.option("--out", "out", required=True, type=click.Path(), help="Zarr store (created, or resumed)")
+    @click.argument("spec_file", required=False, type=click.Path(dir_okay=False))
+    @click.option("--out", "out", default=None, type=click.Path(), help="Zarr store (created, or resumed)")
+    @click.option("--verify", "verify", default=None, type=click.Path(),
+                  help="check every design of the store VERIFY against its checksum and the coordinates against the "
+                       "spec (SPEC_FILE, or the one stored in it), report, and repair: recompute what fails (and "
+                       "finish the scan)")
+    @click.option("--check-only", is_flag=True, help="with --verify: report only, change nothing (exit code 1 if "
+                                                     "anything fails)")
     @click.option("--batch", default=None, type=int, help="instances per batch (default: the spec's, or automatic)")
     @click.option("--device", default=None, help="cpu, cuda or cuda:N (default: the spec's)")
     @click.option("--scheduler", default=None, help="address of a dask.distributed scheduler (default: in-process)")
@@ -233,11 +239,38 @@ if click is not None:
                   help="comma list, one Dask worker per device pinned to it, e.g. cuda:0,cuda:1 (a local cluster "
                        "unless --scheduler is given)")
     @click.option("--quiet", is_flag=True, help="no progress bar")
-    def scan(spec_file, out, batch, device, scheduler, devices, quiet):
-        """Run (or resume) the design scan SPEC_FILE into the Zarr store OUT."""
-        from .scan import ScanSpec, run_scan
+    def scan(spec_file, out, verify, check_only, batch, device, scheduler, devices, quiet):
+        """Run (or resume) the design scan SPEC_FILE into the Zarr store OUT; or check and repair a store (--verify).
 
-        spec = ScanSpec.from_toml(spec_file)
+        A resume verifies every finished design (per-design checksums, coordinates) and recomputes what fails.  One
+        writer at a time: a second one exits with a message naming the store's lock file."""
+        from .scan import ScanSpec, ScanStore, format_report, run_scan, spec_of_store
+
+        if verify is not None:
+            if out is not None and Path(out) != Path(verify):
+                raise SceneError(f"--verify '{verify}' and --out '{out}': give one store")
+            out = verify
+            if not Path(out).exists():
+                raise SceneError(f"--verify '{out}': no such scan store")
+            spec = ScanSpec.from_toml(spec_file) if spec_file else spec_of_store(out)
+        else:
+            if spec_file is None or out is None:
+                raise SceneError("scan: give SPEC_FILE and --out STORE (or --verify STORE to check a store)")
+            spec = ScanSpec.from_toml(spec_file)
+        if check_only:
+            if verify is None:
+                raise SceneError("--check-only goes with --verify STORE")
+            st = ScanStore(out)
+            names, values = spec.designs()
+            with st.lock():
+                st.create_or_open(spec, names, values, 1)  # spec / format checks only (the store exists)
+                rep = st.verify(spec, names, values, repair=False)
+            msg = format_report(out, rep)
+            n_done = int(rep["good"].sum())
+            click.echo((msg.replace("recomputed", "not repaired").replace("rewritten", "not repaired") if msg
+                        else f"verified {out}: no damage found") + f" ({n_done} of {rep['n_designs']} designs done and "
+                       "intact)")
+            return 1 if msg else 0
         client = None
         if scheduler:
             from distributed import Client
@@ -245,7 +278,14 @@ if click is not None:
             client = Client(scheduler)
         t0 = time.perf_counter()
         devs = [d.strip() for d in devices.split(",") if d.strip()] if devices else None
-        ds = run_scan(spec, out, batch=batch, device=device, client=client, progress=not quiet, devices=devs)
+        reports = []
+        ds = run_scan(spec, out, batch=batch, device=device, client=client, progress=not quiet, devices=devs,
+                      on_verify=reports.append)
+        msg = format_report(out, reports[0]) if reports else None
+        if verify is not None:
+            click.echo(msg or f"verified {out}: no damage found")
+        elif msg:
+            click.echo(f"warpmoth: warning: {msg}", err=True)
         n_ok = int((ds["status"].values == 0).sum())
         click.echo(f"wrote {out}: {ds.sizes['design']} designs ({n_ok} ok) in {time.perf_counter() - t0:.1f} s")
 

@@ -27,7 +27,10 @@ import hashlib
 import json
 import math
 import os
+import re
 import shutil
+import tempfile
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -56,6 +59,10 @@ METRICS = {
 STATUS_INVALID = -1  # design parameters refused by the scene rules (not simulated)
 SPEC_KEYS = {"scene", "periods", "sampling", "samples", "seed", "batch", "metrics", "overrides", "parameters",
              "record_every", "device"}
+
+
+def _is_number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
 
 
 class ScanInterrupted(RuntimeError):
@@ -138,13 +145,17 @@ class ScanSpec:
                 v = rng["values"]
                 if set(rng) != {"values"} or not isinstance(v, list) or len(v) == 0:
                     raise SceneError(f"scan parameter '{key}' = {rng!r}: 'values' must be a non-empty list, alone")
+                for x in v:  # no booleans (1.0/0.0), nested lists (flattened) or strings
+                    if not _is_number(x):
+                        raise SceneError(f"scan parameter '{key}': 'values' entry {x!r} is not a number; 'values' "
+                                         "must be a flat list of numbers (no booleans, lists or strings)")
                 if self.sampling != "grid":
                     raise SceneError(f"scan parameter '{key}': 'values' lists need sampling = 'grid' (use min/max)")
             else:
                 if not {"min", "max"} <= set(rng):
                     raise SceneError(f"scan parameter '{key}' = {rng!r}: give 'values' or both 'min' and 'max'")
                 lo, hi = rng["min"], rng["max"]
-                if not all(isinstance(x, (int, float)) and math.isfinite(x) for x in (lo, hi)) or not lo <= hi:
+                if not all(_is_number(x) and math.isfinite(x) for x in (lo, hi)) or not lo <= hi:
                     raise SceneError(f"scan parameter '{key}' = {rng!r}: min and max must be finite with min <= max")
                 if self.sampling == "grid":
                     c = rng.get("count")
@@ -166,25 +177,30 @@ class ScanSpec:
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()
 
     def designs(self) -> tuple[list[str], np.ndarray]:
-        """Parameter names and the [n_designs, n_params] values."""
+        """Parameter names (the spec's order) and the [n_designs, n_params] values.  The order of the designs is
+        canonical: it is generated over the names sorted, so it does not depend on the order of the ``[parameters]``
+        table (which the fingerprint ignores too) -- a resume with the entries swapped sees the same designs."""
         names = list(self.parameters)
+        canon = sorted(names)
         if self.sampling == "grid":
             axes = []
-            for k in names:
+            for k in canon:
                 r = self.parameters[k]
                 axes.append(np.asarray(r["values"], dtype=float) if "values" in r
                             else np.linspace(r["min"], r["max"], r["count"]))
             mesh = np.meshgrid(*axes, indexing="ij")
-            return names, np.stack([m.reshape(-1) for m in mesh], axis=1)
-        rng = np.random.default_rng(self.seed)
-        lo = np.array([self.parameters[k]["min"] for k in names], dtype=float)
-        hi = np.array([self.parameters[k]["max"] for k in names], dtype=float)
-        n = self.samples
-        if self.sampling == "random":
-            u = rng.random((n, len(names)))
-        else:  # Latin hypercube: one sample per stratum and parameter, strata permuted independently
-            u = (np.stack([rng.permutation(n) for _ in names], axis=1) + rng.random((n, len(names)))) / n
-        return names, lo + u * (hi - lo)
+            v = np.stack([m.reshape(-1) for m in mesh], axis=1)
+        else:
+            rng = np.random.default_rng(self.seed)
+            lo = np.array([self.parameters[k]["min"] for k in canon], dtype=float)
+            hi = np.array([self.parameters[k]["max"] for k in canon], dtype=float)
+            n = self.samples
+            if self.sampling == "random":
+                u = rng.random((n, len(canon)))
+            else:  # Latin hypercube: one sample per stratum and parameter, strata permuted independently
+                u = (np.stack([rng.permutation(n) for _ in canon], axis=1) + rng.random((n, len(canon)))) / n
+            v = lo + u * (hi - lo)
+        return names, v[:, [canon.index(k) for k in names]]
 
 
 def _metrics(m: dict, spec: ScanSpec) -> dict[str, np.ndarray]:
@@ -222,7 +238,7 @@ def run_designs(spec_dict: dict, values: np.ndarray, device: str | list[str] = "
     if isinstance(device, (list, tuple)):
         device = worker_device(list(device))
     spec = ScanSpec.from_dict(spec_dict)
-    names = list(spec.parameters)
+    names = list(spec.parameters)  # the columns of ``values`` (ScanSpec.designs)
     base = spec._base
     n = len(values)
     valid = np.ones(n, dtype=bool)
@@ -267,97 +283,368 @@ def auto_batch(spec: ScanSpec, n_designs: int, device: str) -> int:
     return int(max(1, min(n_designs, 262144, free // (4 * bytes_per))))
 
 
+STORE_FORMAT = 2  # 2: per-design checksums, canonical parameter order
+# what a scan store may contain (checked on the metadata files before xarray/zarr open anything): numeric data types
+# and lossless numeric codecs only -- no object dtypes, no pickle/json/msgpack/vlen codecs, no custom filters
+SAFE_DTYPES_V3 = {"bool", "int8", "int16", "int32", "int64", "uint8", "uint16", "uint32", "uint64", "float32", "float64"}
+SAFE_CODECS_V3 = {"bytes", "zstd", "blosc", "gzip", "crc32c", "transpose", "sharding_indexed"}
+SAFE_CODECS_V2 = {"zstd", "blosc", "gzip", "zlib", "bz2", "lzma", "lz4", "crc32", "crc32c"}
+_SAFE_DTYPE_V2 = re.compile(r"^[<>|=]?(b1|[iu][1248]|f[48])$")
+
+
+def design_checksums(fingerprint: str, index: np.ndarray, names: list[str], values: np.ndarray,
+                     out: dict[str, np.ndarray], metrics: list[str]) -> np.ndarray:
+    """Per-design int64 checksum (> 0) of what a finished design's row must hold: sha256 over the spec fingerprint,
+    the design index, its parameter values and its metrics (both sorted by name) and its status.  Recomputed from the stored
+    row on every resume (and by ``warpmoth scan --verify``): a deleted, truncated, swapped or foreign chunk of any
+    variable (coordinates included, since the values come from the spec) fails it."""
+    index = np.asarray(index, dtype=np.int64)
+    order = [names.index(k) for k in sorted(names)]
+    cols = [index.view(np.uint64)[:, None],
+            np.ascontiguousarray(np.asarray(values, dtype=np.float64)[:, order]).view(np.uint64)]
+    cols += [np.asarray(out[m], dtype=np.float64).view(np.uint64)[:, None] for m in sorted(metrics)]
+    cols.append(np.asarray(out["status"], dtype=np.int64).view(np.uint64)[:, None])
+    rows = np.ascontiguousarray(np.concatenate(cols, axis=1).astype("<u8"))
+    head = hashlib.sha256(fingerprint.encode())
+    res = np.empty(len(index), dtype=np.int64)
+    for i in range(len(index)):
+        h = head.copy()
+        h.update(rows[i].tobytes())
+        res[i] = (int.from_bytes(h.digest()[:8], "little") & (2**63 - 1)) | 1
+    return res
+
+
+def _same(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Elementwise equality with NaN == NaN (a spec may list NaN values: such designs are flagged, status -1)."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    return (a == b) | (np.isnan(a) & np.isnan(b))
+
+
+def _ranges(idx) -> str:
+    idx = sorted(int(i) for i in idx)
+    out, a = [], None
+    for k, i in enumerate(idx):
+        if a is None:
+            a = i
+        if k + 1 == len(idx) or idx[k + 1] != i + 1:
+            out.append(str(a) if a == i else f"{a}-{i}")
+            a = None
+    return ", ".join(out)
+
+
 class ScanStore:
-    """The Zarr store of a scan (xarray Dataset over ``design``)."""
+    """The Zarr store of a scan (xarray Dataset over ``design``).
+
+    Writers hold an exclusive ``flock`` on ``<store>.lock`` (beside the store) for the whole scan; the store is created
+    in a unique temporary folder (``tempfile.mkdtemp`` in the same parent) and renamed into place, so a reader never
+    sees a half-created store and two writers never interleave.  Before xarray/zarr read anything, the metadata files
+    are checked directly (:meth:`check_metadata`): only numeric dtypes and numeric codecs are accepted."""
 
     def __init__(self, path):
         self.path = Path(path)
+        self.lock_path = self.path.with_name(self.path.name + ".lock")
 
-    def create_or_open(self, spec: ScanSpec, names: list[str], values: np.ndarray, batch: int) -> int:
-        """Create the store (atomically, via a temporary folder) or check an existing one; returns its batch size."""
+    # ------------------------------------------------------------ locking
+    @contextmanager
+    def lock(self):
+        """Exclusive writer lock; a second writer gets a SceneError naming the lock (it does not wait)."""
+        import fcntl
+
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o644)
+        except OSError as e:
+            raise SceneError(f"scan store '{self.path}': cannot open the lock file '{self.lock_path}' ({e})") from None
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                raise SceneError(f"scan store '{self.path}' is being written by another warpmoth process (lock "
+                                 f"'{self.lock_path}' is held): wait for it to finish, then rerun to resume, or "
+                                 "choose another --out") from None
+            try:
+                yield self
+            finally:
+                fcntl.flock(fd, fcntl.LOCK_UN)
+        finally:
+            os.close(fd)
+
+    # ------------------------------------------------------------ metadata safety
+    def check_metadata(self):
+        """Refuse a store whose metadata names an object dtype or any codec/filter outside the numeric allowlist
+        (a ``pickle`` codec executes code when decoded).  Reads the JSON metadata files only."""
+        if not self.path.is_dir():
+            raise SceneError(f"scan store '{self.path}' does not exist or is not a folder")
+
+        def refuse(where, what):
+            raise SceneError(f"scan store '{self.path}': {where} {what}; a scan store holds only numeric arrays with "
+                             f"the codecs {sorted(SAFE_CODECS_V3 | SAFE_CODECS_V2)}: refusing to open it")
+
+        def check_v3(where, meta):
+            if not isinstance(meta, dict):
+                refuse(where, "is not a JSON object")
+            if meta.get("node_type") == "group":
+                cm = meta.get("consolidated_metadata")
+                if isinstance(cm, dict):
+                    for k, m in (cm.get("metadata") or {}).items():
+                        check_v3(f"{where} (consolidated '{k}')", m)
+                return
+            if meta.get("node_type") != "array":
+                refuse(where, f"has node_type {meta.get('node_type')!r}")
+            dt = meta.get("data_type")
+            if not isinstance(dt, str) or dt not in SAFE_DTYPES_V3:
+                refuse(where, f"has data_type {dt!r} (not a numeric type)")
+            if meta.get("storage_transformers"):
+                refuse(where, "has storage transformers")
+            check_codecs_v3(where, meta.get("codecs"))
+
+        def check_codecs_v3(where, codecs):
+            if not isinstance(codecs, list):
+                refuse(where, "has no codec list")
+            for c in codecs:
+                name = c.get("name") if isinstance(c, dict) else c
+                if name not in SAFE_CODECS_V3:
+                    refuse(where, f"names the codec {name!r}")
+                if name == "sharding_indexed":
+                    conf = c.get("configuration") or {}
+                    check_codecs_v3(where, conf.get("codecs"))
+                    check_codecs_v3(where, conf.get("index_codecs"))
+
+        def check_v2(where, meta):
+            if not isinstance(meta, dict):
+                refuse(where, "is not a JSON object")
+            dt = meta.get("dtype")
+            if not isinstance(dt, str) or not _SAFE_DTYPE_V2.match(dt):
+                refuse(where, f"has dtype {dt!r} (not a numeric type)")
+            comp = meta.get("compressor")
+            for c in ([comp] if comp is not None else []) + list(meta.get("filters") or []):
+                cid = c.get("id") if isinstance(c, dict) else c
+                if cid not in SAFE_CODECS_V2:
+                    refuse(where, f"names the codec/filter {cid!r}")
+
+        for root, dirs, files in os.walk(self.path, followlinks=False):
+            for name in files:
+                if name not in ("zarr.json", ".zarray", ".zmetadata"):
+                    continue
+                f = Path(root) / name
+                where = f"metadata file '{f.relative_to(self.path)}'"
+                try:
+                    meta = json.loads(f.read_text())
+                except (OSError, ValueError, UnicodeDecodeError) as e:
+                    raise SceneError(f"scan store '{self.path}': {where} is not readable JSON ({e}); remove the "
+                                     "store or choose another --out") from None
+                if name == "zarr.json":
+                    check_v3(where, meta)
+                elif name == ".zarray":
+                    check_v2(where, meta)
+                else:
+                    for k, m in ((meta or {}).get("metadata") or {}).items() if isinstance(meta, dict) else ():
+                        if k.endswith(".zarray"):
+                            check_v2(f"{where} ('{k}')", m)
+
+    def _open(self):
         import xarray as xr
 
+        self.check_metadata()
+        try:
+            return xr.open_zarr(self.path, consolidated=False)
+        except Exception as e:
+            raise SceneError(f"scan store '{self.path}' exists but is not a readable scan store ({e}); "
+                             "remove it or choose another --out") from None
+
+    # ------------------------------------------------------------ create / verify
+    def create_or_open(self, spec: ScanSpec, names: list[str], values: np.ndarray, batch: int) -> int:
+        """Create the store (atomically, via a unique temporary folder renamed into place) or check an existing
+        one's spec; returns its batch size.  Call under :meth:`lock`."""
         fp = spec.fingerprint()
-        if self.path.exists():
-            try:
-                ds = xr.open_zarr(self.path, consolidated=False)
-            except Exception as e:
-                raise SceneError(f"scan store '{self.path}' exists but is not a readable scan store ({e}); "
-                                 "remove it or choose another --out") from None
+        if self.path.exists() or self.path.is_symlink():
+            ds = self._open()
+            if ds.attrs.get("warpmoth_store_format") != STORE_FORMAT:
+                raise SceneError(f"scan store '{self.path}' was written by another version of warpmoth (store format "
+                                 f"{ds.attrs.get('warpmoth_store_format', 1)!r}, this one writes {STORE_FORMAT}): "
+                                 "remove it or choose another --out")
             if ds.attrs.get("warpmoth_fingerprint") != fp:
                 raise SceneError(f"scan store '{self.path}' was written by a different spec (scene, parameters, sampling, "
                                  "periods, metrics or overrides differ): remove it or choose another --out")
             return int(ds.attrs["batch"])
+        import xarray as xr
+
         n = len(values)
         coords = {k: ("design", values[:, j]) for j, k in enumerate(names)}
         data = {m: ("design", np.full(n, np.nan)) for m in spec.metrics}
         data["status"] = ("design", np.zeros(n, dtype=np.int64))
+        data["checksum"] = ("design", np.zeros(n, dtype=np.int64))
         data["done"] = ("design", np.zeros(n, dtype=bool))
         ds = xr.Dataset(data, coords={"design": np.arange(n), **coords})
-        ds.attrs.update({"warpmoth_fingerprint": fp, "spec": json.dumps(spec.to_dict(), default=str), "batch": batch,
+        ds.attrs.update({"warpmoth_fingerprint": fp, "warpmoth_store_format": STORE_FORMAT,
+                         "spec": json.dumps(spec.to_dict(), default=str), "batch": batch,
                          "status_codes": "0 ok; k > 0 diverged at step k; -1 parameters refused by the scene rules",
+                         "checksum": "per design: sha256 of (fingerprint, design, parameters, metrics, status)",
                          **{f"metric:{m}": METRICS[m] for m in spec.metrics}})
-        tmp = self.path.with_name(self.path.name + ".creating")
-        shutil.rmtree(tmp, ignore_errors=True)
-        enc = {v: {"chunks": (batch,)} for v in list(data) + list(coords) + ["design"]}
-        ds.to_zarr(tmp, mode="w", encoding=enc, consolidated=False)
-        os.replace(tmp, self.path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.creating-", dir=self.path.parent))
+        try:
+            enc = {v: {"chunks": (batch,)} for v in list(data) + list(coords) + ["design"]}
+            ds.to_zarr(tmp, mode="w", encoding=enc, consolidated=False)
+            os.rename(tmp, self.path)  # under the lock, the store does not exist: no other writer can race us
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)  # our own uniquely named folder
+            raise
         return batch
 
+    def verify(self, spec: ScanSpec, names: list[str], values: np.ndarray, repair: bool = True) -> dict:
+        """Check every design marked done against its checksum and the coordinates against the spec.  With ``repair``,
+        rewrite wrong coordinates (they follow from the spec) and clear the done flags of failing designs' batches
+        (the scan then recomputes them).  Returns a report: ``good`` [n] bool (done and intact), ``failed`` (design
+        indices marked done that fail), ``coords_repaired`` (names), ``unreadable`` ((variable, first design) of
+        chunks that could not be decoded)."""
+        ds = self._open()
+        fp = spec.fingerprint()
+        n, batch = len(values), int(ds.attrs["batch"])
+        if ds.sizes.get("design") != n:
+            raise SceneError(f"scan store '{self.path}': {ds.sizes.get('design')} designs, the spec has {n}: "
+                             "remove it or choose another --out")
+        need = list(names) + list(spec.metrics) + ["status", "checksum", "done", "design"]
+        missing = [v for v in need if v not in ds.variables]
+        if missing:
+            raise SceneError(f"scan store '{self.path}' lacks the array(s) {missing} (deleted metadata): remove it "
+                             "and rerun, or choose another --out")
+        unreadable = []
+
+        def read(var, fill, dtype):
+            try:
+                return np.asarray(ds[var].values, dtype=dtype)
+            except Exception:
+                out = np.full(n, fill, dtype=dtype)
+                for a in range(0, n, batch):
+                    b = min(a + batch, n)
+                    try:
+                        out[a:b] = ds[var].isel(design=slice(a, b)).values
+                    except Exception:
+                        unreadable.append((var, a))
+                return out
+
+        idx = np.arange(n)
+        coord_bad = {}
+        d = read("design", -1, np.int64)
+        if not (d == idx).all():
+            coord_bad["design"] = idx
+        for j, k in enumerate(names):
+            if not _same(read(k, np.nan, np.float64), values[:, j]).all():
+                coord_bad[k] = values[:, j]
+        row = {m: read(m, np.nan, np.float64) for m in spec.metrics}
+        row["status"] = read("status", 0, np.int64)
+        stored = read("checksum", 0, np.int64)
+        done = read("done", False, bool)
+        good = done & (stored == design_checksums(fp, idx, names, values, row, spec.metrics))
+        failed = np.nonzero(done & ~good)[0]
+        if repair and (coord_bad or len(failed) or unreadable):
+            import zarr
+
+            g = zarr.open_group(str(self.path), mode="r+", zarr_format=None)
+            for k, v in coord_bad.items():
+                g[k][:] = v
+            for a in range(0, n, batch):  # clear the flags of failing designs (and of undecodable done chunks)
+                b = min(a + batch, n)
+                if (done[a:b] != good[a:b]).any() or ("done", a) in unreadable:
+                    g["done"][a:b] = good[a:b]
+        return {"good": good, "failed": failed, "coords_repaired": sorted(coord_bad), "unreadable": unreadable,
+                "n_designs": n}
+
     def done(self) -> np.ndarray:
+        """The done flags as stored (not verified; :meth:`verify` checks them against the checksums)."""
+        return np.asarray(self._open()["done"].values)
+
+    def write(self, start: int, stop: int, out: dict[str, np.ndarray], checksum: np.ndarray):
+        """Write one batch: metrics, status and checksums first, the done flags last (a kill in between leaves it not
+        done; a chunk damaged later fails its checksum)."""
         import xarray as xr
 
-        return xr.open_zarr(self.path, consolidated=False)["done"].values
-
-    def write(self, start: int, stop: int, out: dict[str, np.ndarray]):
-        """Write one batch: metrics and status first, the done flags last (a kill in between leaves it not done)."""
-        import xarray as xr
-
-        part = xr.Dataset({k: ("design", v) for k, v in out.items()})
+        part = xr.Dataset({**{k: ("design", v) for k, v in out.items()}, "checksum": ("design", checksum)})
         part.to_zarr(self.path, region={"design": slice(start, stop)}, consolidated=False)
         xr.Dataset({"done": ("design", np.ones(stop - start, dtype=bool))}).to_zarr(
             self.path, region={"design": slice(start, stop)}, consolidated=False)
 
     def open(self):
-        import xarray as xr
+        return self._open().load()
 
-        return xr.open_zarr(self.path, consolidated=False).load()
+
+def format_report(store, rep: dict) -> str | None:
+    """One line on what :meth:`ScanStore.verify` found (None if nothing)."""
+    parts = []
+    if len(rep["failed"]):
+        parts.append(f"{len(rep['failed'])} design(s) marked done failed their checksum (designs "
+                     f"{_ranges(rep['failed'])}): recomputed")
+    if rep["coords_repaired"]:
+        parts.append(f"coordinate(s) {rep['coords_repaired']} did not match the spec: rewritten")
+    if rep["unreadable"]:
+        parts.append(f"{len(rep['unreadable'])} chunk(s) could not be decoded: "
+                     + ", ".join(f"{v}@{a}" for v, a in rep["unreadable"][:8])
+                     + (" ..." if len(rep["unreadable"]) > 8 else ""))
+    return f"scan store '{store}': " + "; ".join(parts) if parts else None
+
+
+def spec_of_store(store) -> ScanSpec:
+    """The spec a store was written with (from its attributes), checked against its fingerprint."""
+    st = ScanStore(store)
+    ds = st._open()
+    try:
+        spec = ScanSpec.from_dict(json.loads(ds.attrs["spec"]))
+    except (KeyError, ValueError) as e:
+        raise SceneError(f"scan store '{store}': its spec attribute is missing or unreadable ({e})") from None
+    if spec.fingerprint() != ds.attrs.get("warpmoth_fingerprint"):
+        raise SceneError(f"scan store '{store}': its stored spec does not match its fingerprint (modified attributes, "
+                         "or the base scene changed since): give the spec file")
+    return spec
 
 
 def run_scan(spec: ScanSpec, store, batch: int | None = None, device: str | None = None, client=None,
              progress: bool | Callable[[int, int], None] = False, stop_after_batches: int | None = None,
-             devices: list[str] | None = None):
+             devices: list[str] | None = None, on_verify: Callable[[dict], None] | None = None):
     """Run (or resume) a scan into ``store``; returns the xarray Dataset.  ``client``: a dask.distributed Client
     (one batch per task); default: in-process.  ``devices``: one Dask worker per entry (e.g. ["cuda:0", "cuda:1"]),
     each pinned to its device — on a LocalCluster started here unless ``client`` is given (then worker k uses
-    devices[k % len]).  ``stop_after_batches``: test hook, raise ScanInterrupted after k batches."""
+    devices[k % len]).  On a resume every design marked done is verified (checksum, coordinates) and what fails is
+    recomputed; ``on_verify(report)`` receives :meth:`ScanStore.verify`'s report.  The whole scan holds the store's
+    writer lock.  ``stop_after_batches``: test hook, raise ScanInterrupted after k batches."""
     device = device or spec.device
+    names, values = spec.designs()
+    n = len(values)
+    st = ScanStore(store)
+    with st.lock():
+        if batch is None:
+            first = device[0] if isinstance(device, list) else (devices[0] if devices else device)
+            batch = spec.batch if spec.batch != "auto" else auto_batch(spec, n, first)
+        batch = st.create_or_open(spec, names, values, int(batch))
+        rep = st.verify(spec, names, values, repair=True)
+        if on_verify is not None:
+            on_verify(rep)
+        good = rep["good"]
+        todo = [(a, min(a + batch, n)) for a in range(0, n, batch) if not good[a:min(a + batch, n)].all()]
+        n_good = n - sum(b - a for a, b in todo)
+        _compute(spec, st, names, values, todo, batch, n, n_good, device, client, devices, progress, stop_after_batches)
+        return st.open()
+
+
+def _compute(spec, st, names, values, todo, batch, n, n_good, device, client, devices, progress, stop_after_batches):
     own_cluster = None
     if devices:
         devices = [str(d) for d in devices]
-        if client is None:
+        if client is None and todo:
             from distributed import Client, LocalCluster
 
             own_cluster = LocalCluster(n_workers=len(devices), threads_per_worker=1, processes=True,
                                        dashboard_address=None)
             client = Client(own_cluster)
         device = devices
-    names, values = spec.designs()
-    n = len(values)
-    if batch is None:
-        first = device[0] if isinstance(device, list) else device
-        batch = spec.batch if spec.batch != "auto" else auto_batch(spec, n, first)
-    st = ScanStore(store)
-    batch = st.create_or_open(spec, names, values, int(batch))
-    done = st.done()
-    todo = [(a, min(a + batch, n)) for a in range(0, n, batch) if not done[a:min(a + batch, n)].all()]
-    bar = _bar(progress, n, int(done.sum()))
+    bar = _bar(progress, n, n_good)
     sd = spec.to_dict()
+    fp = spec.fingerprint()
     written = 0
 
     def finish(a, b, out):
         nonlocal written
-        st.write(a, b, out)
+        st.write(a, b, out, design_checksums(fp, np.arange(a, b), names, values[a:b], out, spec.metrics))
         written += 1
         if bar:
             bar(b - a)
@@ -367,7 +654,7 @@ def run_scan(spec: ScanSpec, store, batch: int | None = None, device: str | None
     if client is None:
         for a, b in todo:
             finish(a, b, run_designs(sd, values[a:b], device))
-    else:
+    elif todo:
         from distributed import as_completed
 
         futs = {client.submit(run_designs, sd, values[a:b], device, pure=False): (a, b) for a, b in todo}
@@ -383,7 +670,6 @@ def run_scan(spec: ScanSpec, store, batch: int | None = None, device: str | None
                 own_cluster.close()
     if bar:
         bar(0, close=True)
-    return st.open()
 
 
 def _bar(progress, total, initial):
