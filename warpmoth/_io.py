@@ -42,12 +42,22 @@ def fsync_dir(folder: Path):
         os.close(fd)
 
 
+def _file_mode(path: Path) -> int:
+    try:
+        return path.stat().st_mode & 0o777
+    except FileNotFoundError:
+        mask = os.umask(0o022)
+        os.umask(mask)
+        return 0o666 & ~mask
+
+
 def atomic_write(path, write: Callable[[Any], None], what: str = "output file") -> Path:
     """Write ``path`` atomically: ``write(f)`` fills a binary file object (a temporary file beside ``path``)."""
     path = check_not_symlink(Path(path), what)
     folder = path.parent if str(path.parent) else Path(".")
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
     try:
+        os.fchmod(fd, _file_mode(path))  # mkstemp's 0600 -> the usual mode (or the replaced file's)
         with os.fdopen(fd, "wb") as f:
             write(f)
             f.flush()

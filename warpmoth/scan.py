@@ -17,8 +17,12 @@ A spec (TOML) names a base scene, scene overrides, the varied per-instance param
 
 Designs run as batches of B instances in one Simulator (one launch per step for the whole batch).  Results go to a
 Zarr store (xarray Dataset over the ``design`` dimension, the parameters as coordinates), one batch region at a time,
-metrics first and the ``done`` flag last, so a killed run loses at most the batches in flight and a rerun of the same
-command computes exactly the designs not yet done.
+metrics, status and per-design checksums first and the ``done`` flag last, so a killed run loses at most the batches
+in flight and a rerun of the same command computes exactly the designs not yet done.  A rerun also re-checks every
+finished design against its checksum (and the coordinates against the spec) and recomputes what fails.  The design
+order is canonical (independent of the order of ``[parameters]``).  One writer at a time (``flock`` on
+``<store>.lock``); a store is created in a unique temporary folder and renamed into place; its metadata files are
+checked (numeric dtypes and codecs only) before xarray or zarr open it.
 """
 
 from __future__ import annotations
@@ -578,9 +582,9 @@ def format_report(store, rep: dict) -> str | None:
     if rep["coords_repaired"]:
         parts.append(f"coordinate(s) {rep['coords_repaired']} did not match the spec: rewritten")
     if rep["unreadable"]:
-        parts.append(f"{len(rep['unreadable'])} chunk(s) could not be decoded: "
-                     + ", ".join(f"{v}@{a}" for v, a in rep["unreadable"][:8])
-                     + (" ..." if len(rep["unreadable"]) > 8 else ""))
+        parts.append(f"{len(rep['unreadable'])} chunk(s) could not be decoded ("
+                     + ", ".join(f"{v} at design {a}" for v, a in rep["unreadable"][:8])
+                     + (", ..." if len(rep["unreadable"]) > 8 else "") + "): their batches recomputed")
     return f"scan store '{store}': " + "; ".join(parts) if parts else None
 
 
