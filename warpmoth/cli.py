@@ -85,7 +85,10 @@ if click is not None:
                 raise SceneError(f"--fps = {fps}: must be >= 0")
             if fps > 0:
                 record_every = max(1, int(round(1.0 / (fps * float(sim.model.dt[nodes[0]])))))
+        tsim = Simulator(sc.with_overrides({"thorax.mode": "tethered"}), batch=batch, device=device) if twin else None
         outdir.mkdir(parents=True, exist_ok=True)
+        if not os.access(outdir, os.W_OK | os.X_OK):
+            raise SceneError(f"--out '{outdir}': the folder is not writable")
         if restart:
             for p in (ck, ck_t):
                 if p.exists():
@@ -93,10 +96,7 @@ if click is not None:
                     click.echo(f"--restart: removed {p}", err=True)
         kw = dict(periods=periods, record_every=record_every, progress=not quiet, keep_checkpoint=True)
         res = _run_resumable(sim, ck, snapshots=snapshots or None, record_nodes=nodes, **kw)
-        tres = None
-        if twin:
-            tsim = Simulator(sc.with_overrides({"thorax.mode": "tethered"}), batch=batch, device=device)
-            tres = _run_resumable(tsim, ck_t, **kw)
+        tres = _run_resumable(tsim, ck_t, **kw) if twin else None
         # outputs: each written atomically; results first, the USD stage last; the checkpoints go only at the end
         res.save_npz(traj_path)
         summary = {"scene": sc.name, "source": sc.source, "device": device, "batch": batch, "periods": periods,

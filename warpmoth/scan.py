@@ -731,6 +731,8 @@ def plot_scan(store, metric: str, out, x: str | None = None, y: str | None = Non
     ax.set_xlabel(x)
     ax.set_title(f"{metric} ({int((ds['status'].values != 0).sum())} designs not ok)")
     fig.tight_layout()
-    fig.savefig(out, dpi=110)
+    from ._io import atomic_write
+
+    atomic_write(out, lambda f: fig.savefig(f, dpi=110, format=Path(out).suffix[1:].lower() or "png"))
     plt.close(fig)
     return Path(out)

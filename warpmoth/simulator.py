@@ -72,6 +72,7 @@ def _load_checkpoint(ck: Path, key: str) -> dict:
                               "recording differ): remove it (CLI: --restart) or use another output folder", corrupt=False)
     return d
 
+
 if not os.environ.get("WARPMOTH_VERBOSE"):
     wp.config.log_level = wp.LOG_WARNING  # no per-module load lines; WARPMOTH_VERBOSE=1 shows them
 
