@@ -85,11 +85,12 @@ def test_resume_with_reordered_parameters_keeps_designs_and_metrics_together(ref
 
 
 def test_resume_rewrites_wrong_coordinates_from_the_spec(reference, tmp_path):
-    """A deleted coordinate chunk (NaN parameter values in the old code) and a corrupted one are rewritten from the
-    spec on resume; metrics stay intact."""
+    """A deleted coordinate chunk (NaN parameter values in the old code), a wrong one and an undecodable index
+    chunk are rewritten from the spec on resume; metrics stay intact."""
     store = _copy(reference, tmp_path)
     (store / PHASE[0] / "c" / "1").unlink()
     zarr.open_group(str(store), mode="r+")[ALPHA[0]][4:6] = [99.0, 98.0]
+    (store / "design" / "c" / "1").write_bytes(b"\x28\xb5\x2f\xfd garbage")  # xarray cannot open the store
     computed, cb = _counting()
     ds = run_scan(spec(), store, progress=cb)
     _equal(reference[1], ds)

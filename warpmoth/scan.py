@@ -446,6 +446,24 @@ class ScanStore:
                         if k.endswith(".zarray"):
                             check_v2(f"{where} ('{k}')", m)
 
+    def repair_index(self) -> bool:
+        """Rewrite the ``design`` index (0..n-1) if it cannot be decoded or is wrong: xarray cannot even open a store
+        whose index chunk is damaged.  Call under :meth:`lock`, on a store that exists."""
+        import zarr
+
+        self.check_metadata()
+        try:
+            arr = zarr.open_array(str(self.path / "design"), mode="r+")
+        except Exception:
+            return False  # no index array: _open names the problem
+        try:
+            ok = bool((np.asarray(arr[:]) == np.arange(arr.shape[0])).all())
+        except Exception:
+            ok = False
+        if not ok:
+            arr[:] = np.arange(arr.shape[0])
+        return not ok
+
     def _open(self):
         import xarray as xr
 
@@ -590,13 +608,20 @@ def format_report(store, rep: dict) -> str | None:
 
 def spec_of_store(store) -> ScanSpec:
     """The spec a store was written with (from its attributes), checked against its fingerprint."""
+    import zarr
+
     st = ScanStore(store)
-    ds = st._open()
+    st.check_metadata()
+    try:  # the group's attributes only: no array is decoded (a damaged index must not stop --verify)
+        attrs = dict(zarr.open_group(str(st.path), mode="r").attrs)
+    except Exception as e:
+        raise SceneError(f"scan store '{store}' is not a readable scan store ({e}); remove it or choose another "
+                         "--out") from None
     try:
-        spec = ScanSpec.from_dict(json.loads(ds.attrs["spec"]))
+        spec = ScanSpec.from_dict(json.loads(attrs["spec"]))
     except (KeyError, ValueError) as e:
         raise SceneError(f"scan store '{store}': its spec attribute is missing or unreadable ({e})") from None
-    if spec.fingerprint() != ds.attrs.get("warpmoth_fingerprint"):
+    if spec.fingerprint() != attrs.get("warpmoth_fingerprint"):
         raise SceneError(f"scan store '{store}': its stored spec does not match its fingerprint (modified attributes, "
                          "or the base scene changed since): give the spec file")
     return spec
@@ -619,8 +644,11 @@ def run_scan(spec: ScanSpec, store, batch: int | None = None, device: str | None
         if batch is None:
             first = device[0] if isinstance(device, list) else (devices[0] if devices else device)
             batch = spec.batch if spec.batch != "auto" else auto_batch(spec, n, first)
+        index_repaired = st.path.is_dir() and st.repair_index()
         batch = st.create_or_open(spec, names, values, int(batch))
         rep = st.verify(spec, names, values, repair=True)
+        if index_repaired:
+            rep["coords_repaired"] = sorted(set(rep["coords_repaired"]) | {"design"})
         if on_verify is not None:
             on_verify(rep)
         good = rep["good"]
