@@ -12,7 +12,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -23,26 +22,10 @@ FORMAT = "warpmoth-checkpoint-1"
 
 
 def write_atomic(path: Path, data: bytes):
-    """Write bytes to ``path`` via a fresh temporary file in the same folder (O_EXCL, unpredictable name), fsync,
-    rename; refuses to replace a symbolic link."""
-    path = Path(path)
-    if path.is_symlink():
-        raise CheckpointError(f"'{path}' is a symbolic link: refusing to write through it")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    dfd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(dfd)
-    finally:
-        os.close(dfd)
+    """Write bytes atomically (warpmoth._io.atomic_write: unpredictable temporary name, fsync, rename, no symlinks)."""
+    from ._io import atomic_write
+
+    atomic_write(path, lambda f: f.write(data), what="checkpoint file")
 
 
 def _npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
@@ -69,7 +52,7 @@ class RunCheckpoint:
     def exists(self) -> bool:
         return self.meta_path.exists()
 
-    def load(self) -> list[dict[str, np.ndarray]]:
+    def load(self) -> list[dict[str, np.ndarray]]:  # noqa: C901
         """The chunks of an existing checkpoint, in order, each verified; raises CheckpointError naming what is
         wrong (another run's checkpoint, a damaged index or chunk) so the caller can say how to restart."""
         try:
@@ -77,20 +60,21 @@ class RunCheckpoint:
             assert meta["format"] == FORMAT and isinstance(meta["chunks"], list)
         except Exception:
             raise CheckpointError(f"checkpoint '{self.path}': its index meta.json is damaged or not a warpmoth "
-                                  "checkpoint") from None
+                                  "checkpoint", corrupt=True) from None
         if meta["key"] != self.key:
             raise CheckpointError(f"checkpoint '{self.path}' belongs to a different run (scene, batch, parameters, "
-                                  "periods or recording differ)")
+                                  "periods or recording differ): remove it (CLI: --restart) or use another output "
+                                  "folder", corrupt=False)
         out = []
         for c in meta["chunks"]:
             f = self.path / c["file"]
             try:
                 data = f.read_bytes()
             except OSError:
-                raise CheckpointError(f"checkpoint '{self.path}': chunk {c['file']} is missing") from None
+                raise CheckpointError(f"checkpoint '{self.path}': chunk {c['file']} is missing", corrupt=True) from None
             if hashlib.sha256(data).hexdigest() != c["sha256"]:
                 raise CheckpointError(f"checkpoint '{self.path}': chunk {c['file']} does not match its checksum "
-                                      "(damaged or changed after writing)")
+                                      "(damaged or changed after writing)", corrupt=True)
             import io
 
             with np.load(io.BytesIO(data), allow_pickle=False) as d:
@@ -100,6 +84,8 @@ class RunCheckpoint:
 
     def append(self, arrays: dict[str, np.ndarray]):
         """Write one more chunk (atomically) and its entry in the index."""
+        if self.path.is_symlink():
+            raise CheckpointError(f"checkpoint '{self.path}' is a symbolic link: refusing to write through it")
         self.path.mkdir(parents=True, exist_ok=True)
         name = f"chunk_{len(self.chunks):06d}.npz"
         data = _npz_bytes(arrays)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -53,34 +54,52 @@ if click is not None:
     @click.option("--fps", default=0.0, show_default=True, help="USD frame rate (0: one frame per recorded step)")
     @click.option("--tethered/--no-tethered", default=True, show_default=True,
                   help="for a free-flight scene, also run it tethered and report the tethered lift")
+    @click.option("--restart", is_flag=True, help="discard the checkpoints in OUT (of an earlier, interrupted run) "
+                                                  "and start over")
     @click.option("--quiet", is_flag=True, help="no progress bar")
     def run(scene_name, periods, batch, device, out, record_every, snapshots, sets, usd, usd_instances, fps, tethered,
-            quiet):
-        """Simulate SCENE and write OUT/summary.json and OUT/trajectory.npz (and a USD stage with --usd)."""
+            restart, quiet):
+        """Simulate SCENE and write OUT/summary.json and OUT/trajectory.npz (and a USD stage with --usd).
+
+        The run is checkpointed in OUT/checkpoint/ (and OUT/checkpoint_tethered/ for the tethered twin); the
+        checkpoints are removed only once every output is written, so the same command after an interruption resumes
+        (or, if the simulation had finished, just writes the outputs)."""
+        from ._io import atomic_write_text, check_not_symlink, dumps_strict
         from .simulator import Simulator
 
         sc = _scene(scene_name, sets)
+        outdir = Path(out)
+        traj_path, summary_path = outdir / "trajectory.npz", outdir / "summary.json"
+        ck, ck_t = outdir / "checkpoint", outdir / "checkpoint_tethered"
+        twin = tethered and sc["thorax.mode"] == "free"
+        # everything that could fail after the simulation is checked before it
+        for p in (traj_path, summary_path, ck, ck_t):
+            check_not_symlink(p)
+        if outdir.exists() and not outdir.is_dir():
+            raise SceneError(f"--out '{outdir}': exists and is not a folder")
         sim = Simulator(sc, batch=batch, device=device)
         nodes = None
         if usd:
+            _check_usd_path(Path(usd))
             nodes = _instances(usd_instances, batch)
             if fps < 0 or fps != fps:
                 raise SceneError(f"--fps = {fps}: must be >= 0")
             if fps > 0:
                 record_every = max(1, int(round(1.0 / (fps * float(sim.model.dt[nodes[0]])))))
-        outdir = Path(out)
+        tsim = Simulator(sc.with_overrides({"thorax.mode": "tethered"}), batch=batch, device=device) if twin else None
         outdir.mkdir(parents=True, exist_ok=True)
-        ck = outdir / "checkpoint"
-        res = sim.run(periods=periods, record_every=record_every, snapshots=snapshots or None, progress=not quiet,
-                      record_nodes=nodes, checkpoint=ck, keep_checkpoint=True)
-        if getattr(sim, "resumed_from_step", None):
-            click.echo(f"resumed from the checkpoint at step {sim.resumed_from_step}")
-        if usd:
-            from .usd import export_usd
-
-            export_usd(res, usd, fps=fps or None)
-            click.echo(f"wrote {usd} ({len(nodes)} instances, {res.time.shape[0]} frames)")
-        res.save_npz(outdir / "trajectory.npz")
+        if not os.access(outdir, os.W_OK | os.X_OK):
+            raise SceneError(f"--out '{outdir}': the folder is not writable")
+        if restart:
+            for p in (ck, ck_t):
+                if p.exists():
+                    RunCheckpoint(p, "").remove_folder()
+                    click.echo(f"--restart: removed {p}", err=True)
+        kw = dict(periods=periods, record_every=record_every, progress=not quiet, keep_checkpoint=True)
+        res = _run_resumable(sim, ck, snapshots=snapshots or None, record_nodes=nodes, **kw)
+        tres = _run_resumable(tsim, ck_t, **kw) if twin else None
+        # outputs: each written atomically; results first, the USD stage last; the checkpoints go only at the end
+        res.save_npz(traj_path)
         summary = {"scene": sc.name, "source": sc.source, "device": device, "batch": batch, "periods": periods,
                    "precision": sc["numerics.precision"], "nodes": sc["numerics.nodes"],
                    "steps_per_period": sc["numerics.steps_per_period"], **res.summary(),
@@ -88,15 +107,77 @@ if click is not None:
                              "force": "N", "power": "W"},
                    "notes": "means over whole flapping periods after the first; lift = vertical (world z) aerodynamic "
                             "force of both wings; aerodynamic power = power given to the air; mechanical power = "
-                            "flapping joints + strain field + root pitch"}
-        if tethered and sc["thorax.mode"] == "free":
-            tsc = sc.with_overrides({"thorax.mode": "tethered"})
-            tres = Simulator(tsc, batch=batch, device=device).run(periods=periods, record_every=record_every)
+                            "flapping joints + strain field + root pitch; null = not defined (e.g. lift_to_weight "
+                            "without gravity)"}
+        if tres is not None:
             summary["tethered"] = tres.aero_summary()
-        (outdir / "summary.json").write_text(json.dumps(summary, indent=2))
-        RunCheckpoint(ck, "").remove_folder()  # only now: every output is written
-        click.echo(f"wrote {outdir / 'summary.json'} and {outdir / 'trajectory.npz'} "
+        atomic_write_text(summary_path, dumps_strict(summary, indent=2) + "\n")
+        click.echo(f"wrote {summary_path} and {traj_path} "
                    f"({res.time.shape[0]} records x {batch} instances, {res.wall_time:.2f} s)")
+        if usd:
+            _export_usd_atomic(res, Path(usd), fps or None)
+            click.echo(f"wrote {usd} ({len(nodes)} instances, {res.time.shape[0]} frames)")
+        for p in (ck, ck_t):
+            RunCheckpoint(p, "").remove_folder()
+
+
+def _run_resumable(sim, ck: Path, **kw):
+    """sim.run with checkpoint ``ck``: a corrupt checkpoint is moved aside (``<name>.bad-<time>``) and the run starts
+    over, saying so; one of a different run is an error that names --restart."""
+    from .errors import CheckpointError
+
+    try:
+        res = sim.run(checkpoint=ck, **kw)
+    except CheckpointError as e:
+        if not e.corrupt:
+            raise SceneError(f"{e}; or rerun with --restart to discard it") from None
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        bad = ck.with_name(f"{ck.name}.bad-{stamp}")
+        k = 1
+        while bad.exists() or bad.is_symlink():
+            bad, k = ck.with_name(f"{ck.name}.bad-{stamp}-{k}"), k + 1
+        os.replace(ck, bad)
+        click.echo(f"warpmoth: warning: {e}: moved it to {bad} and starting over", err=True)
+        res = sim.run(checkpoint=ck, **kw)
+    step = getattr(sim, "resumed_from_step", None)
+    if step:
+        click.echo(f"resumed from the checkpoint {ck} at step {step}")
+    return res
+
+
+def _check_usd_path(path: Path):
+    """What export_usd would refuse after the simulation, checked before it."""
+    from ._io import check_not_symlink
+
+    if path.suffix not in (".usd", ".usda", ".usdc"):
+        raise SceneError(f"--usd '{path}': the extension must be .usd, .usda or .usdc")
+    check_not_symlink(path, "USD stage")
+    if not path.parent.is_dir() and str(path.parent):
+        raise SceneError(f"--usd '{path}': the folder '{path.parent}' does not exist")
+    from .usd import _pxr
+
+    _pxr()  # usd-core installed (a named error otherwise)
+
+
+def _export_usd_atomic(res, path: Path, fps):
+    """export_usd into a private temporary folder beside ``path``, then rename the stage into place."""
+    import shutil
+    import tempfile
+
+    from ._io import check_not_symlink, fsync_dir
+    from .usd import export_usd
+
+    tmpdir = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent if str(path.parent) else "."))
+    try:
+        tmp = tmpdir / path.name
+        export_usd(res, tmp, fps=fps)
+        with open(tmp, "rb+") as f:
+            os.fsync(f.fileno())
+        check_not_symlink(path, "USD stage")
+        os.replace(tmp, path)
+        fsync_dir(path.parent if str(path.parent) else Path("."))
+    finally:
+        shutil.rmtree(tmpdir, ignore_errors=True)
 
 
 def _instances(text: str, batch: int) -> list[int]:
@@ -144,8 +225,14 @@ if click is not None:
 if click is not None:
 
     @cli.command()
-    @click.argument("spec_file", type=click.Path(dir_okay=False))
-    @click.option("--out", "out", required=True, type=click.Path(), help="Zarr store (created, or resumed)")
+    @click.argument("spec_file", required=False, type=click.Path(dir_okay=False))
+    @click.option("--out", "out", default=None, type=click.Path(), help="Zarr store (created, or resumed)")
+    @click.option("--verify", "verify", default=None, type=click.Path(),
+                  help="check every design of the store VERIFY against its checksum and the coordinates against the "
+                       "spec (SPEC_FILE, or the one stored in it), report, and repair: recompute what fails (and "
+                       "finish the scan)")
+    @click.option("--check-only", is_flag=True, help="with --verify: report only, change nothing (exit code 1 if "
+                                                     "anything fails)")
     @click.option("--batch", default=None, type=int, help="instances per batch (default: the spec's, or automatic)")
     @click.option("--device", default=None, help="cpu, cuda or cuda:N (default: the spec's)")
     @click.option("--scheduler", default=None, help="address of a dask.distributed scheduler (default: in-process)")
@@ -153,11 +240,38 @@ if click is not None:
                   help="comma list, one Dask worker per device pinned to it, e.g. cuda:0,cuda:1 (a local cluster "
                        "unless --scheduler is given)")
     @click.option("--quiet", is_flag=True, help="no progress bar")
-    def scan(spec_file, out, batch, device, scheduler, devices, quiet):
-        """Run (or resume) the design scan SPEC_FILE into the Zarr store OUT."""
-        from .scan import ScanSpec, run_scan
+    def scan(spec_file, out, verify, check_only, batch, device, scheduler, devices, quiet):
+        """Run (or resume) the design scan SPEC_FILE into the Zarr store OUT; or check and repair a store (--verify).
 
-        spec = ScanSpec.from_toml(spec_file)
+        A resume verifies every finished design (per-design checksums, coordinates) and recomputes what fails.  One
+        writer at a time: a second one exits with a message naming the store's lock file."""
+        from .scan import ScanSpec, ScanStore, format_report, run_scan, spec_of_store
+
+        if verify is not None:
+            if out is not None and Path(out) != Path(verify):
+                raise SceneError(f"--verify '{verify}' and --out '{out}': give one store")
+            out = verify
+            if not Path(out).exists():
+                raise SceneError(f"--verify '{out}': no such scan store")
+            spec = ScanSpec.from_toml(spec_file) if spec_file else spec_of_store(out)
+        else:
+            if spec_file is None or out is None:
+                raise SceneError("scan: give SPEC_FILE and --out STORE (or --verify STORE to check a store)")
+            spec = ScanSpec.from_toml(spec_file)
+        if check_only:
+            if verify is None:
+                raise SceneError("--check-only goes with --verify STORE")
+            st = ScanStore(out)
+            names, values = spec.designs()
+            with st.lock():
+                st.create_or_open(spec, names, values, 1)  # spec / format checks only (the store exists)
+                rep = st.verify(spec, names, values, repair=False)
+            msg = format_report(out, rep)
+            n_done = int(rep["good"].sum())
+            click.echo((msg.replace("recomputed", "not repaired").replace("rewritten", "not repaired") if msg
+                        else f"verified {out}: no damage found") + f" ({n_done} of {rep['n_designs']} designs done and "
+                       "intact)")
+            return 1 if msg else 0
         client = None
         if scheduler:
             from distributed import Client
@@ -165,7 +279,14 @@ if click is not None:
             client = Client(scheduler)
         t0 = time.perf_counter()
         devs = [d.strip() for d in devices.split(",") if d.strip()] if devices else None
-        ds = run_scan(spec, out, batch=batch, device=device, client=client, progress=not quiet, devices=devs)
+        reports = []
+        ds = run_scan(spec, out, batch=batch, device=device, client=client, progress=not quiet, devices=devs,
+                      on_verify=reports.append)
+        msg = format_report(out, reports[0]) if reports else None
+        if verify is not None:
+            click.echo(msg or f"verified {out}: no damage found")
+        elif msg:
+            click.echo(f"warpmoth: warning: {msg}", err=True)
         n_ok = int((ds["status"].values == 0).sum())
         click.echo(f"wrote {out}: {ds.sizes['design']} designs ({n_ok} ok) in {time.perf_counter() - t0:.1f} s")
 

@@ -17,7 +17,12 @@ class ScanSpecError(WarpmothError, ValueError):
 
 
 class CheckpointError(WarpmothError, ValueError):
-    """A checkpoint that does not belong to this run, or is damaged."""
+    """A checkpoint that cannot be resumed from.  ``corrupt``: unreadable, incomplete or failing its checksum (no use
+    keeping it in place); otherwise it is intact but belongs to a different run."""
+
+    def __init__(self, msg: str, corrupt: bool = False):
+        super().__init__(msg)
+        self.corrupt = corrupt
 
 
 class DeviceError(WarpmothError, ValueError):

@@ -79,9 +79,12 @@ class Result:
         return out
 
     def save_npz(self, path):
-        """All arrays (``arrays()``) plus the resolved scene (TOML text), compressed; :meth:`load` reads it back."""
-        np.savez_compressed(path, **self.arrays(), **{"meta:scene_toml": np.array(self.scene.to_toml()),
-                                                      "meta:steps_per_period": np.array(self.steps_per_period)})
+        """All arrays (``arrays()``) plus the resolved scene (TOML text), compressed, written atomically (never a
+        truncated file; a symlink is refused); :meth:`load` reads it back."""
+        from ._io import atomic_savez
+
+        atomic_savez(path, compressed=True, **self.arrays(), **{"meta:scene_toml": np.array(self.scene.to_toml()),
+                                                               "meta:steps_per_period": np.array(self.steps_per_period)})
 
     @classmethod
     def load(cls, path) -> "Result":

@@ -370,6 +370,25 @@ class Simulator:
             h.update(np.ascontiguousarray(self.model.overrides[k]).tobytes())
         return h.hexdigest()
 
+    def _check_initial(self, initial):
+        """Refuse an ``initial`` that is not a State of this simulator's batch and precision, or whose (finite)
+        quaternions are not unit."""
+        B = self.model.batch
+        if not isinstance(initial, State):
+            raise SceneError(f"initial = {type(initial).__name__}: must be a State (e.g. Simulator.initial_state())")
+        if initial.batch != B:
+            raise SceneError(f"initial: a State of batch {initial.batch}, this simulator has batch {B}")
+        if initial.S != self.S:
+            raise SceneError(f"initial: a State of precision {initial.S.__name__}, this simulator runs in "
+                             f"{self.model.precision} (a State of another precision)")
+        q = initial.q.numpy().astype(np.float64)
+        with np.errstate(invalid="ignore"):  # non-finite instances are allowed: the step flags them as diverged
+            bad = np.isfinite(q).all(axis=1) & (np.abs(np.linalg.norm(q, axis=1) - 1.0) > 1e-3)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise SceneError(f"initial: instance {i} has the quaternion {q[i].tolist()}: must be a unit quaternion "
+                             "(w, x, y, z), e.g. from Simulator.initial_state()")
+
     @staticmethod
     def _aero_world(st: dict, o: Observation):
         """Aerodynamic force [B,2,3(stat,rot,add),3] (world axes) and moment about the thorax centre (world axes)."""
@@ -423,9 +442,8 @@ class Simulator:
             record_nodes = [int(i) for i in record_nodes]
             if not record_nodes or any(i < 0 or i >= B for i in record_nodes):
                 raise SceneError(f"record_nodes = {record_nodes}: instance indices must be in [0, {B - 1}]")
-        if initial is not None and (not isinstance(initial, State) or initial.batch != B or initial.S != self.S):
-            raise SceneError(f"initial = {type(initial).__name__}: must be a State of this simulator's batch ({B}) and "
-                             f"precision ({self.model.precision}), e.g. from sim.initial_state()")
+        if initial is not None:
+            self._check_initial(initial)
         rec = Recorder(rec_steps, snap, record_nodes)
         peak = np.zeros((B, 3))
         acc = allocate(self.types.MetricSums, self.device, B)  # device-side running maxima of Lambda
