@@ -46,8 +46,12 @@ PEAK = {  # non-tensor peak FLOP/s (dense, boost clock), vendor data sheets
 
 def designs(B, seed=1):
     rng = np.random.default_rng(seed)
-    return {"kinematics.flap.amplitude_deg": rng.uniform(40, 80, B), "kinematics.torsion.alpha1": rng.uniform(0, 30, B),
-            "kinematics.torsion.phase_deg": rng.uniform(0, 180, B), "wing.span": rng.uniform(0.045, 0.06, B)}
+    return {
+        "kinematics.flap.amplitude_deg": rng.uniform(40, 80, B),
+        "kinematics.torsion.alpha1": rng.uniform(0, 30, B),
+        "kinematics.torsion.phase_deg": rng.uniform(0, 180, B),
+        "wing.span": rng.uniform(0.045, 0.06, B),
+    }
 
 
 def array_bytes(obj, seen=None):
@@ -86,9 +90,11 @@ def measure(scene, B, device, min_time):
 
 def cold_start(device, precision):
     """Seconds to import, build and run the first step with an empty kernel cache, and with a warm one."""
-    code = ("import time; t=time.perf_counter(); import warpmoth; "
-            f"s=warpmoth.Simulator(warpmoth.load_scene('hawkmoth', {{'numerics.precision': '{precision}'}}), batch=4, "
-            f"device='{device}'); r=s.run(periods=0.02); print(time.perf_counter()-t)")
+    code = (
+        "import time; t=time.perf_counter(); import warpmoth; "
+        f"s=warpmoth.Simulator(warpmoth.load_scene('hawkmoth', {{'numerics.precision': '{precision}'}}), batch=4, "
+        f"device='{device}'); r=s.run(periods=0.02); print(time.perf_counter()-t)"
+    )
     with tempfile.TemporaryDirectory() as d:
         env = dict(os.environ, WARP_CACHE_PATH=d)
         out = []
@@ -113,9 +119,15 @@ def numpy_comparison(scene, B=1024):
         p, q, e, t = ref.step(p, q, e, t)
     numpy_rate = n * B / (time.perf_counter() - t0)
     warp_rate, _, _ = measure(scene, B, "cpu", 1.0)
-    return {"batch": B, "nodes": scene["numerics.nodes"], "precision": scene["numerics.precision"],
-            "numpy_moth_steps_per_s": numpy_rate, "warp_cpu_graph_moth_steps_per_s": warp_rate,
-            "ratio": warp_rate / numpy_rate, "max_rel_diff_after_5_steps": diff}
+    return {
+        "batch": B,
+        "nodes": scene["numerics.nodes"],
+        "precision": scene["numerics.precision"],
+        "numpy_moth_steps_per_s": numpy_rate,
+        "warp_cpu_graph_moth_steps_per_s": warp_rate,
+        "ratio": warp_rate / numpy_rate,
+        "max_rel_diff_after_5_steps": diff,
+    }
 
 
 def main():
@@ -142,9 +154,17 @@ def main():
         batches = [1, 1024, 16384] if gpu else [1, 256]
     if args.batches:
         batches = [int(x) for x in args.batches.split(",")]
-    info = {"device": dev, "device_name": name, "host": platform.node(), "cpu": platform.processor(),
-            "warp": wp.__version__, "date": time.strftime("%Y-%m-%d"), "command": " ".join(sys.argv),
-            "flop_per_moth_step": {n: flops_per_moth_step(n) for n in (16, 32, 64)}, "runs": []}
+    info = {
+        "device": dev,
+        "device_name": name,
+        "host": platform.node(),
+        "cpu": platform.processor(),
+        "warp": wp.__version__,
+        "date": time.strftime("%Y-%m-%d"),
+        "command": " ".join(sys.argv),
+        "flop_per_moth_step": {n: flops_per_moth_step(n) for n in (16, 32, 64)},
+        "runs": [],
+    }
     peak = next((v for k, v in PEAK.items() if k in name), None)
     base = warpmoth.load_scene("hawkmoth")
     for prec in args.precisions.split(","):
@@ -154,8 +174,15 @@ def main():
                 if not gpu and B * n > 4096 * 32:
                     continue
                 rate, mem, ok = measure(sc, B, dev, args.min_time)
-                row = {"precision": prec, "nodes": n, "batch": B, "moth_steps_per_s": rate, "bytes_per_instance": mem,
-                       "ok": ok, "flop_per_s": rate * flops_per_moth_step(n)}
+                row = {
+                    "precision": prec,
+                    "nodes": n,
+                    "batch": B,
+                    "moth_steps_per_s": rate,
+                    "bytes_per_instance": mem,
+                    "ok": ok,
+                    "flop_per_s": rate * flops_per_moth_step(n),
+                }
                 if peak:
                     row["fraction_of_peak"] = row["flop_per_s"] / peak[prec]
                 info["runs"].append(row)
@@ -195,8 +222,13 @@ def plot(info, path):
             axes[1].loglog(B, 1e9 / v, ls, marker="o", label=f"{prec} N={n}")
         big = max(x["batch"] for x in runs if x["precision"] == prec)
         r = sorted((x for x in runs if x["precision"] == prec and x["batch"] == big), key=lambda x: x["nodes"])
-        axes[2].plot([x["nodes"] for x in r], [1e9 / x["moth_steps_per_s"] for x in r], ls, marker="o",
-                     label=f"{prec}, batch {big}")
+        axes[2].plot(
+            [x["nodes"] for x in r],
+            [1e9 / x["moth_steps_per_s"] for x in r],
+            ls,
+            marker="o",
+            label=f"{prec}, batch {big}",
+        )
     axes[0].set(xlabel="batch (instances)", ylabel="moth-steps / s", title=f"throughput, {info['device_name']}")
     axes[1].set(xlabel="batch (instances)", ylabel="ns per moth-step", title="time per instance-step")
     axes[2].set(xlabel="nodes N per wing", ylabel="ns per moth-step", title="cost vs N (largest batch)")

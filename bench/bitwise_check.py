@@ -20,11 +20,19 @@ def outputs() -> dict[str, np.ndarray]:
     out.update({f"free/{k}": v for k, v in r.arrays().items() if v is not None})
     r = warpmoth.Simulator(sc.with_overrides({"thorax.mode": "tethered"})).run(periods=2)
     out.update({f"tethered/{k}": v for k, v in r.arrays().items() if v is not None})
-    params = {"kinematics.flap.amplitude_deg": np.array([45.0, 60.0, 75.0]),
-              "kinematics.torsion.phase_deg": np.array([30.0, 90.0, 120.0]),
-              "wing.span": np.array([0.05, 0.055, 0.06])}
-    b = sc.with_overrides({"kinematics.pitch.amplitude_deg": 10.0, "kinematics.bending_z.profile": "uniform",
-                           "kinematics.bending_z.alpha1": 2.0, "numerics.nodes": 16})
+    params = {
+        "kinematics.flap.amplitude_deg": np.array([45.0, 60.0, 75.0]),
+        "kinematics.torsion.phase_deg": np.array([30.0, 90.0, 120.0]),
+        "wing.span": np.array([0.05, 0.055, 0.06]),
+    }
+    b = sc.with_overrides(
+        {
+            "kinematics.pitch.amplitude_deg": 10.0,
+            "kinematics.bending_z.profile": "uniform",
+            "kinematics.bending_z.alpha1": 2.0,
+            "numerics.nodes": 16,
+        }
+    )
     r = warpmoth.Simulator(b, batch=3, params=params).run(periods=2, record_every=5)
     out.update({f"batch/{k}": v for k, v in r.arrays().items() if v is not None})
     m = warpmoth.Simulator(b, batch=3, params=params).run_metrics(periods=2, record_every=4)
@@ -40,7 +48,11 @@ if __name__ == "__main__":
         print(f"saved {len(new)} arrays to {path}")
     else:
         old = dict(np.load(path))
-        bad = [k for k in old if k not in new or old[k].shape != new[k].shape or not np.array_equal(old[k], new[k], equal_nan=True)]
+        bad = [
+            k
+            for k in old
+            if k not in new or old[k].shape != new[k].shape or not np.array_equal(old[k], new[k], equal_nan=True)
+        ]
         missing = sorted(set(old) ^ set(new))
         print(f"{len(old)} arrays compared, {len(bad)} differ: {bad[:10]}; not in both: {missing}")
         sys.exit(1 if bad else 0)

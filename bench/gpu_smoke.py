@@ -16,14 +16,24 @@ import warpmoth
 
 def designs(B, seed=0):
     rng = np.random.default_rng(seed)
-    return {"kinematics.flap.amplitude_deg": rng.uniform(40, 80, B), "kinematics.torsion.alpha1": rng.uniform(0, 30, B),
-            "kinematics.torsion.phase_deg": rng.uniform(0, 180, B), "wing.span": rng.uniform(0.045, 0.06, B)}
+    return {
+        "kinematics.flap.amplitude_deg": rng.uniform(40, 80, B),
+        "kinematics.torsion.alpha1": rng.uniform(0, 30, B),
+        "kinematics.torsion.phase_deg": rng.uniform(0, 180, B),
+        "wing.span": rng.uniform(0.045, 0.06, B),
+    }
 
 
 def main(out):
     wp.init()
     dev = "cuda" if wp.is_cuda_available() else "cpu"
-    info = {"device": dev, "device_name": wp.get_device(dev).name, "warp": wp.__version__, "checks": {}, "throughput": []}
+    info = {
+        "device": dev,
+        "device_name": wp.get_device(dev).name,
+        "warp": wp.__version__,
+        "checks": {},
+        "throughput": [],
+    }
     base = warpmoth.load_scene("hawkmoth")
     # 1) CUDA vs CPU, float64, mixed batch of 64 (first 8 compared)
     p = designs(64)
@@ -32,7 +42,8 @@ def main(out):
     ref_path = "bench/cpu_reference.npz"
     if "cpu" in [d.alias for d in wp.get_devices()]:
         cpu = warpmoth.Simulator(base, batch=8, device="cpu", params={k: v[:8] for k, v in p.items()}).run(
-            periods=1, record_every=50, snapshots=1)
+            periods=1, record_every=50, snapshots=1
+        )
         ref = {n: getattr(cpu, n) for n in names}
         if dev == "cpu":
             np.savez(ref_path, **ref)
@@ -43,7 +54,7 @@ def main(out):
         info["checks"][name + "_max_rel_diff"] = float(np.abs(a - b).max() / np.abs(b).max())
     info["checks"]["status_ok"] = int((gpu.status == 0).sum())
     # 2) throughput with the step captured as a CUDA graph (ping-pong pair of steps); --checks-only skips it
-    for prec in (() if "--checks-only" in sys.argv else ("float32", "float64")):
+    for prec in () if "--checks-only" in sys.argv else ("float32", "float64"):
         for N in (16, 32, 64):
             for B in (1024, 16384, 131072):
                 if prec == "float64" and B > 16384 and N > 32:
@@ -72,8 +83,15 @@ def main(out):
                 wp.synchronize_device(dev)
                 dt = time.perf_counter() - t0
                 rate = 2 * reps * B / dt
-                info["throughput"].append({"precision": prec, "nodes": N, "batch": B, "moth_steps_per_s": rate,
-                                           "ok": int((a.status.numpy() == 0).sum())})
+                info["throughput"].append(
+                    {
+                        "precision": prec,
+                        "nodes": N,
+                        "batch": B,
+                        "moth_steps_per_s": rate,
+                        "ok": int((a.status.numpy() == 0).sum()),
+                    }
+                )
                 print(prec, N, B, f"{rate:.3e}", flush=True)
     with open(f"{out}/gpu_smoke.json", "w") as f:
         json.dump(info, f, indent=2)

@@ -2,7 +2,8 @@
 
 Batch over instances and wings with stacked 3x3 / 6x6 arrays and einsum; loops only over the N nodes (the sweep is
 sequential along the span) and the four RK4 stages.  Supports what the benchmark scene uses: torsion strain
-(exp_saturating / uniform / none), no bending, root pitch, elliptic or uniform chord, stationary + rotational + added-mass
+(exp_saturating / uniform / none), no bending, root pitch, elliptic or uniform chord, stationary + rotational +
+added-mass
 aerodynamics, free flight.  `check_against_warp()` verifies it agrees with the Warp step.
 """
 
@@ -13,8 +14,14 @@ from warpmoth.kernels.data import AeroTerms, ChordShape, Coefficients, Mode, Pro
 
 def hat(v):
     z = np.zeros(v.shape[:-1])
-    return np.stack([np.stack([z, -v[..., 2], v[..., 1]], -1), np.stack([v[..., 2], z, -v[..., 0]], -1),
-                     np.stack([-v[..., 1], v[..., 0], z], -1)], -2)
+    return np.stack(
+        [
+            np.stack([z, -v[..., 2], v[..., 1]], -1),
+            np.stack([v[..., 2], z, -v[..., 0]], -1),
+            np.stack([-v[..., 1], v[..., 0], z], -1),
+        ],
+        -2,
+    )
 
 
 def mv(M, v):
@@ -107,7 +114,9 @@ class NumpyMoth:
         w[0] = w[-1] = 0.5
         self.wt = self.dX[:, None] * w[None, :]
         u = 2 * x / span[:, None] - 1
-        c = P["chord_max"][:, None] * (np.sqrt(np.maximum(1 - u * u, 0)) if model.chord_shape == ChordShape.ELLIPTIC else 1 + 0 * u)
+        c = P["chord_max"][:, None] * (
+            np.sqrt(np.maximum(1 - u * u, 0)) if model.chord_shape == ChordShape.ELLIPTIC else 1 + 0 * u
+        )
         self.c = c
         a1, a2 = P["torsion_alpha1"], P["torsion_alpha2"]
         if model.profile_kinds[0] == Profile.EXP_SATURATING:
@@ -129,7 +138,7 @@ class NumpyMoth:
             m = mu[:, None] + sigma[:, None] * c
             ms = np.zeros((B, N, 3))
             ms[..., 2] = self.side[wi] * sigma[:, None] * c * c / 2
-            strip = sigma[:, None] * c ** 3 / 3
+            strip = sigma[:, None] * c**3 / 3
             I3 = np.zeros((B, N, 3, 3))
             I3[..., 0, 0] = mu[:, None] * r2[:, None] / 2 + strip
             I3[..., 1, 1] = mu[:, None] * r2[:, None] / 4 + strip
@@ -141,7 +150,7 @@ class NumpyMoth:
             Ms[:, wi, :, 3:, 3:] = I3
             if model.aero_terms & AeroTerms.ADDED_MASS:
                 m22 = rho * np.pi * c * c / 4
-                m66 = rho * np.pi * c ** 4 / 128
+                m66 = rho * np.pi * c**4 / 128
                 bo = -self.side[wi] * c / 2
                 Ma[:, wi, :, 1, 1] = m22
                 Ma[:, wi, :, 1, 3] = Ma[:, wi, :, 3, 1] = m22 * bo
@@ -151,7 +160,7 @@ class NumpyMoth:
         k = P["thorax_mass"] / 5
         Mo = np.zeros((B, 6, 6))
         Mo[:, :3, :3] = P["thorax_mass"][:, None, None] * np.eye(3)
-        Mo[:, 3, 3], Mo[:, 4, 4], Mo[:, 5, 5] = k * (b_ ** 2 + cc ** 2), k * (a ** 2 + cc ** 2), k * (a ** 2 + b_ ** 2)
+        Mo[:, 3, 3], Mo[:, 4, 4], Mo[:, 5, 5] = k * (b_**2 + cc**2), k * (a**2 + cc**2), k * (a**2 + b_**2)
         self.Mo = Mo
 
     def aero(self, eta, c, side, wind_local):
@@ -226,10 +235,12 @@ class NumpyMoth:
                 GRt = np.swapaxes(GR, -1, -2)
                 Fbar = mv(Ms, np.concatenate([mv(GRt, g_j), np.zeros((B, 3))], -1))
                 w_l = mv(GRt, wind_j)
-                Fbar = Fbar + self.aero(eta[:, None], self.c[:, i:i + 1], self.side[wi], w_l[:, None])[:, 0]
+                Fbar = Fbar + self.aero(eta[:, None], self.c[:, i : i + 1], self.side[wi], w_l[:, None])[:, 0]
                 Ma = Mu - Ms
                 eta_r = eta - np.concatenate([w_l, 0 * w_l], -1)
-                Fbar = Fbar + coad(eta_r, mv(Ma, eta_r)) - mv(Ma, np.concatenate([np.cross(eta[:, 3:], w_l), 0 * w_l], -1))
+                Fbar = (
+                    Fbar + coad(eta_r, mv(Ma, eta_r)) - mv(Ma, np.concatenate([np.cross(eta[:, 3:], w_l), 0 * w_l], -1))
+                )
                 A = child_matrix(GR, Gp)
                 wt = self.wt[:, i][:, None]
                 Mj = Mj + wt[..., None] * (np.swapaxes(A, -1, -2) @ Mu @ A)
@@ -253,10 +264,15 @@ class NumpyMoth:
 
         def f(q, eta, t):
             W = eta[:, 3:]
-            qd = 0.5 * np.stack([-q[:, 1] * W[:, 0] - q[:, 2] * W[:, 1] - q[:, 3] * W[:, 2],
-                                 q[:, 0] * W[:, 0] + q[:, 2] * W[:, 2] - q[:, 3] * W[:, 1],
-                                 q[:, 0] * W[:, 1] + q[:, 3] * W[:, 0] - q[:, 1] * W[:, 2],
-                                 q[:, 0] * W[:, 2] + q[:, 1] * W[:, 1] - q[:, 2] * W[:, 0]], -1)
+            qd = 0.5 * np.stack(
+                [
+                    -q[:, 1] * W[:, 0] - q[:, 2] * W[:, 1] - q[:, 3] * W[:, 2],
+                    q[:, 0] * W[:, 0] + q[:, 2] * W[:, 2] - q[:, 3] * W[:, 1],
+                    q[:, 0] * W[:, 1] + q[:, 3] * W[:, 0] - q[:, 1] * W[:, 2],
+                    q[:, 0] * W[:, 2] + q[:, 1] * W[:, 1] - q[:, 2] * W[:, 0],
+                ],
+                -1,
+            )
             return mv(quat_to_rot(q), eta[:, :3]), qd, self.accel(q, eta, t)
 
         H = h[:, None]
@@ -276,13 +292,16 @@ def rot_elem(GR, eta, zeta, q, qd, qdd):
     A = np.zeros(eta.shape)
     A[:, 3] = 1.0
     eta_n = np.concatenate([mv(Et, eta[:, :3]), mv(Et, eta[:, 3:])], -1) + qd[:, None] * A
-    zeta_n = np.concatenate([mv(Et, zeta[:, :3]), mv(Et, zeta[:, 3:])], -1) + ad(eta_n, qd[:, None] * A) + qdd[:, None] * A
+    zeta_n = (
+        np.concatenate([mv(Et, zeta[:, :3]), mv(Et, zeta[:, 3:])], -1) + ad(eta_n, qd[:, None] * A) + qdd[:, None] * A
+    )
     return GR @ E, eta_n, zeta_n
 
 
 def trans_elem(GR, Gp, eta, zeta, d):
     off = np.zeros(Gp.shape)
     off[:, 0] = d
+
     def tr(x):
         return np.concatenate([x[:, :3] - np.cross(off, x[:, 3:]), x[:, 3:]], -1)
 
@@ -291,9 +310,14 @@ def trans_elem(GR, Gp, eta, zeta, d):
 
 def quat_to_rot(q):
     w, x, y, z = np.moveaxis(q, -1, 0)
-    return np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-                     np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-                     np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], -2)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
 
 
 def check_against_warp(scene, batch=8, steps=5, params=None):
@@ -311,4 +335,8 @@ def check_against_warp(scene, batch=8, steps=5, params=None):
         a, b = b, a
         p, q, e, t = ref.step(p, q, e, t)
     w = a.numpy()
-    return max(np.abs(w["p"] - p).max() / np.abs(p).max(), np.abs(w["q"] - q).max(), np.abs(w["eta"] - e).max() / np.abs(e).max())
+    return max(
+        np.abs(w["p"] - p).max() / np.abs(p).max(),
+        np.abs(w["q"] - q).max(),
+        np.abs(w["eta"] - e).max() / np.abs(e).max(),
+    )

@@ -26,9 +26,13 @@ def main():
     wp.init()
     rng = np.random.default_rng(0)
     B = a.batch
-    params = {"kinematics.torsion.phase_deg": rng.uniform(-180, 180, B), "kinematics.torsion.alpha1": rng.uniform(0, 30, B)}
-    sc = warpmoth.load_scene("hawkmoth", {"thorax.mode": "tethered", "numerics.nodes": a.nodes,
-                                          "numerics.precision": a.precision})
+    params = {
+        "kinematics.torsion.phase_deg": rng.uniform(-180, 180, B),
+        "kinematics.torsion.alpha1": rng.uniform(0, 30, B),
+    }
+    sc = warpmoth.load_scene(
+        "hawkmoth", {"thorax.mode": "tethered", "numerics.nodes": a.nodes, "numerics.precision": a.precision}
+    )
     sim = warpmoth.Simulator(sc, batch=B, device=a.device, params=params)
     sim.run_metrics(periods=0.05, record_every=4)  # warm-up (compile, graph capture)
     wp.synchronize_device(a.device)
@@ -37,9 +41,22 @@ def main():
     wp.synchronize_device(a.device)
     dt = time.perf_counter() - t0
     steps = a.periods * sc["numerics.steps_per_period"]
-    print(json.dumps({"device": wp.get_device(a.device).name, "batch": B, "nodes": a.nodes, "precision": a.precision,
-                      "periods": a.periods, "seconds": dt, "designs_per_s": B / dt, "moth_steps_per_s": B * steps / dt,
-                      "ok": int((m["status"] == 0).sum()), "max_mean_lift_N": float(np.nanmax(m["mean_lift_N"]))}))
+    print(
+        json.dumps(
+            {
+                "device": wp.get_device(a.device).name,
+                "batch": B,
+                "nodes": a.nodes,
+                "precision": a.precision,
+                "periods": a.periods,
+                "seconds": dt,
+                "designs_per_s": B / dt,
+                "moth_steps_per_s": B * steps / dt,
+                "ok": int((m["status"] == 0).sum()),
+                "max_mean_lift_N": float(np.nanmax(m["mean_lift_N"])),
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -8,7 +8,8 @@ the chord runs from P along e_c = side * a (side = -1 right wing, +1 left wing) 
   between the (unsigned) chord line and the flow, valid over the whole stroke including reversal and trailing-edge-first
   motion.
 - Stationary term  F_stat = 1/2 rho c q^2 (C_L e_L - C_D u), u = U_p / q, with e_L the unit vector normal to u in the
-  (n, a) plane on the side of the plate's normal force -sign(U_n) n (so lift and drag flip consistently with the stroke).
+  (n, a) plane on the side of the plate's normal force -sign(U_n) n (so lift and drag flip consistently with the
+  stroke).
   On the chord line (U_n = 0) and on its normal (U_a = 0) the lift direction is undefined and the fitted C_L jumps
   (Dickinson: C_L(0) = 0.027, C_L(90 deg) = 0.101); within a relative band |U_n| or |U_a| <= LIFT_TIE_BAND q (1e-9
   in float64, 1e-4 in float32: far above the round-off of the time laws, far below any resolved angle) the lift takes
@@ -47,7 +48,8 @@ LIFT_TIE_BAND = {wp.float64: 1.0e-9, wp.float32: 1.0e-4}  # relative band |U_n|/
 
 
 def rotational_coefficient_auto(velocity_point_fraction):
-    """C_rot = pi (0.75 - x_v) consistent with the stationary term taken at the chord fraction x_v (module docstring)."""
+    """C_rot = pi (0.75 - x_v) consistent with the stationary term taken at the chord fraction x_v (module
+    docstring)."""
     return np.pi * (0.75 - np.asarray(velocity_point_fraction, dtype=np.float64))
 
 
@@ -68,10 +70,13 @@ def aerodynamics(S):
     @wp.func
     def force_coefficients(model: int, alpha: S) -> vec2:
         """(C_L, C_D) at alpha in [0, pi/2]: Dickinson et al. 1999 fit, the sinusoidal fits, Wang et al. 2004, or the
-        potential-flow flat plate without leading-edge suction (normal force 2 pi sin a: C_L = pi sin 2a, C_D = 2 pi sin^2 a)."""
+        potential-flow flat plate without leading-edge suction (normal force 2 pi sin a: C_L = pi sin 2a, C_D = 2 pi
+        sin^2 a)."""
         if model == DICKINSON:
-            return vec2(S(0.225) + S(1.58) * wp.sin(S(2.13) * alpha - S(off_l)),
-                        S(1.92) - S(1.55) * wp.cos(S(2.04) * alpha - S(off_d)))
+            return vec2(
+                S(0.225) + S(1.58) * wp.sin(S(2.13) * alpha - S(off_l)),
+                S(1.92) - S(1.55) * wp.cos(S(2.04) * alpha - S(off_d)),
+            )
         if model == SINUSOIDAL:
             return vec2(S(1.8) * wp.sin(S(2.0) * alpha), S(1.9) - S(1.5) * wp.cos(S(2.0) * alpha))
         if model == WANG:
@@ -138,6 +143,10 @@ def aerodynamics(S):
         """F_add = -(M_add d(eta_r)/dt - ad*_{eta_r}(M_add eta_r)) per unit span at P, from its velocity part."""
         return f_vel - Ma * etadot
 
-    return types.SimpleNamespace(section_wrench=section_wrench, added_mass=added_mass, added_mass_force=added_mass_force,
-                                 added_mass_velocity_force=added_mass_velocity_force,
-                                 force_coefficients=force_coefficients)
+    return types.SimpleNamespace(
+        section_wrench=section_wrench,
+        added_mass=added_mass,
+        added_mass_force=added_mass_force,
+        added_mass_velocity_force=added_mass_velocity_force,
+        force_coefficients=force_coefficients,
+    )

@@ -17,7 +17,6 @@ the continuous field at second order in 1/N.  The angular part of Lambda is the 
 (n, a) torque field.
 """
 
-
 import functools
 import types
 
@@ -50,12 +49,14 @@ def backward_sweep(S):
         # model
         model: Model,
         # state in: the observation sweep (node storage) and the observation (eta_dot_j)
-        sweep: SweepOutput, obs: Observation,
+        sweep: SweepOutput,
+        obs: Observation,
         # output
         out: InternalWrench,
     ):
         """Lambda at every node (eq 20 with Lambda(l) = 0, eq 23) and Lambda(0) carried to the joint frame j (eq 22);
-        added-mass wrench of the wing (frame j), its power, and the actuation power of the strain field and root pitch."""
+        added-mass wrench of the wing (frame j), its power, and the actuation power of the strain field and root
+        pitch."""
         b, w = wp.tid()
         n_nodes = model.nodes
         dX = model.span[b] / S(n_nodes - 1)
@@ -74,8 +75,9 @@ def backward_sweep(S):
         Rn = node_R[b, w, last]
         pn = node_p[b, w, last]
         ed = sp.twist_to_child(Rn, pn, edj) + node_zeta[b, w, last]
-        f_next = inertial_minus_external(node_M[b, w, last], node_Ma[b, w, last], node_eta[b, w, last], ed,
-                                         node_F[b, w, last])
+        f_next = inertial_minus_external(
+            node_M[b, w, last], node_Ma[b, w, last], node_eta[b, w, last], ed, node_F[b, w, last]
+        )
         lam = vec6()
         Lam[b, w, last] = lam
         fa = aero.added_mass_force(node_Ma[b, w, last], ed, node_Fav[b, w, last])

@@ -28,6 +28,7 @@ from .spatial import scalar_types
 
 class Mode(enum.IntEnum):
     """How the thorax moves (scene key thorax.mode)."""
+
     FREE = 0
     TETHERED = 1
     PRESCRIBED = 2
@@ -35,6 +36,7 @@ class Mode(enum.IntEnum):
 
 class Profile(enum.IntEnum):
     """Spatial profile alpha(X) of an imposed strain (kinematics.<strain>.profile)."""
+
     NONE = 0
     EXP_SATURATING = 1
     UNIFORM = 2
@@ -42,12 +44,14 @@ class Profile(enum.IntEnum):
 
 class ChordShape(enum.IntEnum):
     """Chord distribution c(X) (wing.chord.shape)."""
+
     UNIFORM = 0
     ELLIPTIC = 1
 
 
 class Coefficients(enum.IntEnum):
     """Stationary C_L, C_D fits (aerodynamics.coefficients)."""
+
     DICKINSON = 0
     SINUSOIDAL = 1
     WANG = 2
@@ -56,6 +60,7 @@ class Coefficients(enum.IntEnum):
 
 class AeroTerms(enum.IntFlag):
     """Aerodynamic terms switched on (bit mask)."""
+
     STATIONARY = 1
     ROTATIONAL = 2
     ADDED_MASS = 4
@@ -76,97 +81,165 @@ def device_types(S):
     a2 = functools.partial(wp.array, ndim=2)
     a3 = functools.partial(wp.array, ndim=3)
 
-    HarmonicLaw = _struct("HarmonicLaw", S, {
-        "offset": S,  # offset + sum_n cos_n cos(n w t) + sin_n sin(n w t), n = 1..3
-        "cos": vec3,
-        "sin": vec3,
-    })
-    Model = _struct("Model", S, {
-        # global switches of the run (same for every instance)
-        "nodes": int, "chord_shape": int, "torsion_profile": int, "bend_y_profile": int, "bend_z_profile": int,
-        "coefficients": int, "aero_terms": int, "mode": int,
-        # per-instance parameters [B] / [B] of vec3
-        "thorax_mass": a1(dtype=S), "thorax_semi_axes": a1(dtype=vec3),
-        "span": a1(dtype=S), "chord_max": a1(dtype=S), "wing_mass": a1(dtype=S),
-        "leading_edge_mass_fraction": a1(dtype=S), "leading_edge_radius": a1(dtype=S),
-        "membrane_area": a1(dtype=S),  # discrete area of one membrane (areal density normalisation)
-        "root_position": a1(dtype=vec3),  # right wing, thorax frame (left mirrored)
-        "stroke_plane": a1(dtype=S),  # rad
-        "omega": a1(dtype=S), "dt": a1(dtype=S),
-        "gravity": a1(dtype=vec3), "air_density": a1(dtype=S), "wind": a1(dtype=vec3),
-        "rotational_coefficient": a1(dtype=S), "center_chord_fraction": a1(dtype=S),
-        "flap": a1(dtype=HarmonicLaw), "pitch": a1(dtype=HarmonicLaw),  # angles (rad)
-        "torsion": a1(dtype=HarmonicLaw), "bend_y": a1(dtype=HarmonicLaw), "bend_z": a1(dtype=HarmonicLaw),  # h(t)
-        "torsion_alpha1": a1(dtype=S), "torsion_alpha2": a1(dtype=S),
-        "bend_y_alpha1": a1(dtype=S), "bend_y_alpha2": a1(dtype=S),
-        "bend_z_alpha1": a1(dtype=S), "bend_z_alpha2": a1(dtype=S),
-    })
-    ThoraxState = _struct("ThoraxState", S, {
-        "p": a1(dtype=vec3),  # position (world)
-        "q": a1(dtype=vec4),  # unit quaternion (w, x, y, z)
-        "eta": a1(dtype=vec6),  # body twist (V, Omega)
-        "t": a1(dtype=S),  # time (s)
-        "step": a1(dtype=int),  # steps taken
-        "status": a1(dtype=int),  # 0 ok, k > 0 diverged at step k
-    })
+    HarmonicLaw = _struct(
+        "HarmonicLaw",
+        S,
+        {
+            "offset": S,  # offset + sum_n cos_n cos(n w t) + sin_n sin(n w t), n = 1..3
+            "cos": vec3,
+            "sin": vec3,
+        },
+    )
+    Model = _struct(
+        "Model",
+        S,
+        {
+            # global switches of the run (same for every instance)
+            "nodes": int,
+            "chord_shape": int,
+            "torsion_profile": int,
+            "bend_y_profile": int,
+            "bend_z_profile": int,
+            "coefficients": int,
+            "aero_terms": int,
+            "mode": int,
+            # per-instance parameters [B] / [B] of vec3
+            "thorax_mass": a1(dtype=S),
+            "thorax_semi_axes": a1(dtype=vec3),
+            "span": a1(dtype=S),
+            "chord_max": a1(dtype=S),
+            "wing_mass": a1(dtype=S),
+            "leading_edge_mass_fraction": a1(dtype=S),
+            "leading_edge_radius": a1(dtype=S),
+            "membrane_area": a1(dtype=S),  # discrete area of one membrane (areal density normalisation)
+            "root_position": a1(dtype=vec3),  # right wing, thorax frame (left mirrored)
+            "stroke_plane": a1(dtype=S),  # rad
+            "omega": a1(dtype=S),
+            "dt": a1(dtype=S),
+            "gravity": a1(dtype=vec3),
+            "air_density": a1(dtype=S),
+            "wind": a1(dtype=vec3),
+            "rotational_coefficient": a1(dtype=S),
+            "center_chord_fraction": a1(dtype=S),
+            "flap": a1(dtype=HarmonicLaw),
+            "pitch": a1(dtype=HarmonicLaw),  # angles (rad)
+            "torsion": a1(dtype=HarmonicLaw),
+            "bend_y": a1(dtype=HarmonicLaw),
+            "bend_z": a1(dtype=HarmonicLaw),  # h(t)
+            "torsion_alpha1": a1(dtype=S),
+            "torsion_alpha2": a1(dtype=S),
+            "bend_y_alpha1": a1(dtype=S),
+            "bend_y_alpha2": a1(dtype=S),
+            "bend_z_alpha1": a1(dtype=S),
+            "bend_z_alpha2": a1(dtype=S),
+        },
+    )
+    ThoraxState = _struct(
+        "ThoraxState",
+        S,
+        {
+            "p": a1(dtype=vec3),  # position (world)
+            "q": a1(dtype=vec4),  # unit quaternion (w, x, y, z)
+            "eta": a1(dtype=vec6),  # body twist (V, Omega)
+            "t": a1(dtype=S),  # time (s)
+            "step": a1(dtype=int),  # steps taken
+            "status": a1(dtype=int),  # 0 ok, k > 0 diverged at step k
+        },
+    )
     StageRates = _struct("StageRates", S, {"p": a1(dtype=vec3), "q": a1(dtype=vec4), "eta": a1(dtype=vec6)})
-    SweepOutput = _struct("SweepOutput", S, {
-        # every sweep [B, 2]
-        "M_plus": a2(dtype=mat66),  # M_j transported to the thorax frame (11)
-        "F_plus": a2(dtype=vec6),  # wing terms of F0+ (12), thorax frame
-        "node_speed_max": a2(dtype=S),  # max over the nodes of |V| and |Omega| (divergence check)
-        # observation sweeps only (store_nodes = 1) [B, 2]
-        "M_root": a2(dtype=mat66),  # M_j (24), frame j
-        "B_root": a2(dtype=vec6),  # F_gyr,j - F_ext,j (26) - (25), frame j
-        "zeta_root": a2(dtype=vec6),  # zeta_j: joint acceleration free of eta_dot_o (4)
-        "momentum": a2(dtype=vec6),  # structural momentum of the wing, thorax frame
-        "fluid_impulse": a2(dtype=vec6),  # added-mass impulse M_add eta_r of the wing, thorax frame
-        "mass": a2(dtype=S),  # lumped wing mass
-        "com": a2(dtype=vec3),  # wing centre of mass, thorax frame
-        "aero_stationary": a2(dtype=vec6),  # stationary aerodynamic wrench, frame j
-        "aero_rotational": a2(dtype=vec6),  # rotational aerodynamic wrench, frame j
-        "kinetic_energy": a2(dtype=S),  # structural kinetic energy of the wing
-        "power_stationary": a2(dtype=S),  # power of the stationary forces on the wing
-        "power_rotational": a2(dtype=S),
-        "pitch_rate": a2(dtype=S),  # root pitch rate (for the pitch actuation power)
-        # per node [B, 2, N]
-        "node_R": a3(dtype=mat33), "node_p": a3(dtype=vec3),  # node frames / points in frame j
-        "node_eta": a3(dtype=vec6), "node_zeta": a3(dtype=vec6),  # node twists, root-acceleration-free part of eta_dot
-        "node_F": a3(dtype=vec6),  # F_bar: gravity + stationary + rotational + added-mass velocity part
-        "node_M": a3(dtype=mat66), "node_Ma": a3(dtype=mat66),  # M_s + M_add, M_add
-        "node_Fav": a3(dtype=vec6),  # velocity part of the added-mass force
-        "node_strain_rate": a3(dtype=vec3),  # imposed angular strain rates (K_X, K_Y, K_Z)_dot
-    })
-    Observation = _struct("Observation", S, {
-        "thorax_acceleration": a1(dtype=vec6),  # eta_dot_o (10)
-        "tether_wrench": a1(dtype=vec6),  # wrench of the support on the thorax, thorax frame
-        "reaction_wrench": a2(dtype=vec6),  # F_j (6)/(7)/(22), frame j
-        "joint_acceleration": a2(dtype=vec6),  # eta_dot_j, frame j
-        "joint_angle": a2(dtype=S), "joint_rate": a2(dtype=S), "joint_angle_acceleration": a2(dtype=S),
-        "joint_torque": a2(dtype=S),  # tau_j = A_j^T F_j
-        "joint_R": a2(dtype=mat33), "joint_P": a2(dtype=vec3),  # ^o g_j (1)
-        "momentum": a1(dtype=vec6),  # structural momentum about the world origin, world axes
-        "impulse": a1(dtype=vec6),  # momentum + added-mass impulse of the air
-        "total_mass": a1(dtype=S), "com": a1(dtype=vec3),  # world
-        "kinetic_energy": a1(dtype=S),
-    })
-    InternalWrench = _struct("InternalWrench", S, {
-        "field": a3(dtype=vec6),  # Lambda at the nodes, node frames [B, 2, N]
-        "root": a2(dtype=vec6),  # Lambda(0) in frame j (= F_j, eq 22)
-        "added_mass_wrench": a2(dtype=vec6),  # added-mass wrench on the wing, frame j
-        "power_added_mass": a2(dtype=S),  # power of the added-mass force on the wing
-        "power_strain": a2(dtype=S),  # actuation power of the imposed strain field
-        "power_pitch": a2(dtype=S),  # actuation power of the root pitch
-    })
-    MetricSums = _struct("MetricSums", S, {
-        "weight": a1(dtype=S), "lift": a1(dtype=S), "force_x": a1(dtype=S), "force_y": a1(dtype=S),
-        "power_air_to_wings": a1(dtype=S), "power_mechanical": a1(dtype=S),  # weighted sums
-        "peak_flapping_torque": a1(dtype=S), "peak_torsion_torque": a1(dtype=S),  # running maxima
-        "peak_bending_n_torque": a1(dtype=S), "peak_bending_a_torque": a1(dtype=S),
-    })
-    return types.SimpleNamespace(HarmonicLaw=HarmonicLaw, Model=Model, ThoraxState=ThoraxState, StageRates=StageRates,
-                                 SweepOutput=SweepOutput, Observation=Observation, InternalWrench=InternalWrench,
-                                 MetricSums=MetricSums)
+    SweepOutput = _struct(
+        "SweepOutput",
+        S,
+        {
+            # every sweep [B, 2]
+            "M_plus": a2(dtype=mat66),  # M_j transported to the thorax frame (11)
+            "F_plus": a2(dtype=vec6),  # wing terms of F0+ (12), thorax frame
+            "node_speed_max": a2(dtype=S),  # max over the nodes of |V| and |Omega| (divergence check)
+            # observation sweeps only (store_nodes = 1) [B, 2]
+            "M_root": a2(dtype=mat66),  # M_j (24), frame j
+            "B_root": a2(dtype=vec6),  # F_gyr,j - F_ext,j (26) - (25), frame j
+            "zeta_root": a2(dtype=vec6),  # zeta_j: joint acceleration free of eta_dot_o (4)
+            "momentum": a2(dtype=vec6),  # structural momentum of the wing, thorax frame
+            "fluid_impulse": a2(dtype=vec6),  # added-mass impulse M_add eta_r of the wing, thorax frame
+            "mass": a2(dtype=S),  # lumped wing mass
+            "com": a2(dtype=vec3),  # wing centre of mass, thorax frame
+            "aero_stationary": a2(dtype=vec6),  # stationary aerodynamic wrench, frame j
+            "aero_rotational": a2(dtype=vec6),  # rotational aerodynamic wrench, frame j
+            "kinetic_energy": a2(dtype=S),  # structural kinetic energy of the wing
+            "power_stationary": a2(dtype=S),  # power of the stationary forces on the wing
+            "power_rotational": a2(dtype=S),
+            "pitch_rate": a2(dtype=S),  # root pitch rate (for the pitch actuation power)
+            # per node [B, 2, N]
+            "node_R": a3(dtype=mat33),
+            "node_p": a3(dtype=vec3),  # node frames / points in frame j
+            "node_eta": a3(dtype=vec6),
+            "node_zeta": a3(dtype=vec6),  # node twists, root-acceleration-free part of eta_dot
+            "node_F": a3(dtype=vec6),  # F_bar: gravity + stationary + rotational + added-mass velocity part
+            "node_M": a3(dtype=mat66),
+            "node_Ma": a3(dtype=mat66),  # M_s + M_add, M_add
+            "node_Fav": a3(dtype=vec6),  # velocity part of the added-mass force
+            "node_strain_rate": a3(dtype=vec3),  # imposed angular strain rates (K_X, K_Y, K_Z)_dot
+        },
+    )
+    Observation = _struct(
+        "Observation",
+        S,
+        {
+            "thorax_acceleration": a1(dtype=vec6),  # eta_dot_o (10)
+            "tether_wrench": a1(dtype=vec6),  # wrench of the support on the thorax, thorax frame
+            "reaction_wrench": a2(dtype=vec6),  # F_j (6)/(7)/(22), frame j
+            "joint_acceleration": a2(dtype=vec6),  # eta_dot_j, frame j
+            "joint_angle": a2(dtype=S),
+            "joint_rate": a2(dtype=S),
+            "joint_angle_acceleration": a2(dtype=S),
+            "joint_torque": a2(dtype=S),  # tau_j = A_j^T F_j
+            "joint_R": a2(dtype=mat33),
+            "joint_P": a2(dtype=vec3),  # ^o g_j (1)
+            "momentum": a1(dtype=vec6),  # structural momentum about the world origin, world axes
+            "impulse": a1(dtype=vec6),  # momentum + added-mass impulse of the air
+            "total_mass": a1(dtype=S),
+            "com": a1(dtype=vec3),  # world
+            "kinetic_energy": a1(dtype=S),
+        },
+    )
+    InternalWrench = _struct(
+        "InternalWrench",
+        S,
+        {
+            "field": a3(dtype=vec6),  # Lambda at the nodes, node frames [B, 2, N]
+            "root": a2(dtype=vec6),  # Lambda(0) in frame j (= F_j, eq 22)
+            "added_mass_wrench": a2(dtype=vec6),  # added-mass wrench on the wing, frame j
+            "power_added_mass": a2(dtype=S),  # power of the added-mass force on the wing
+            "power_strain": a2(dtype=S),  # actuation power of the imposed strain field
+            "power_pitch": a2(dtype=S),  # actuation power of the root pitch
+        },
+    )
+    MetricSums = _struct(
+        "MetricSums",
+        S,
+        {
+            "weight": a1(dtype=S),
+            "lift": a1(dtype=S),
+            "force_x": a1(dtype=S),
+            "force_y": a1(dtype=S),
+            "power_air_to_wings": a1(dtype=S),
+            "power_mechanical": a1(dtype=S),  # weighted sums
+            "peak_flapping_torque": a1(dtype=S),
+            "peak_torsion_torque": a1(dtype=S),  # running maxima
+            "peak_bending_n_torque": a1(dtype=S),
+            "peak_bending_a_torque": a1(dtype=S),
+        },
+    )
+    return types.SimpleNamespace(
+        HarmonicLaw=HarmonicLaw,
+        Model=Model,
+        ThoraxState=ThoraxState,
+        StageRates=StageRates,
+        SweepOutput=SweepOutput,
+        Observation=Observation,
+        InternalWrench=InternalWrench,
+        MetricSums=MetricSums,
+    )
 
 
 def struct_fields(struct) -> dict:

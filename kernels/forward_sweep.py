@@ -15,7 +15,6 @@ and accelerations below are the exact time derivatives of the node poses (eqs 2-
 factor), so the lumped model conserves momentum to the time integrator's accuracy.
 """
 
-
 import functools
 import types
 
@@ -61,7 +60,8 @@ def forward_sweep(S):
 
     @wp.func
     def elementary_rotation(GR: mat33, eta: vec6, zeta: vec6, axis: int, q: S, qd: S, qdd: S):
-        """Compose with exp(q A), A = (0, e_axis): eta <- Ad eta + qd A, zeta <- Ad zeta + ad_eta(qd A) + qdd A (eqs 2-4)."""
+        """Compose with exp(q A), A = (0, e_axis): eta <- Ad eta + qd A, zeta <- Ad zeta + ad_eta(qd A) + qdd A (eqs
+        2-4)."""
         E = sp.rot_axis(axis, q)
         Et = wp.transpose(E)
         A = sp.join(vec3(zero, zero, zero), sp.unit_axis(axis))
@@ -71,10 +71,14 @@ def forward_sweep(S):
 
     @wp.func
     def elementary_translation(GR: mat33, Gp: vec3, eta: vec6, zeta: vec6, d: S):
-        """Compose with a translation d along the local s axis (Gamma = (1, 0, 0), inextensible): Ad_{T^-1} with R = 1."""
+        """Compose with a translation d along the local s axis (Gamma = (1, 0, 0), inextensible): Ad_{T^-1} with R =
+        1."""
         off = vec3(d, zero, zero)
-        return Gp + GR * off, sp.join(sp.lin(eta) - wp.cross(off, sp.ang(eta)), sp.ang(eta)), \
-            sp.join(sp.lin(zeta) - wp.cross(off, sp.ang(zeta)), sp.ang(zeta))
+        return (
+            Gp + GR * off,
+            sp.join(sp.lin(eta) - wp.cross(off, sp.ang(eta)), sp.ang(eta)),
+            sp.join(sp.lin(zeta) - wp.cross(off, sp.ang(zeta)), sp.ang(zeta)),
+        )
 
     @wp.func
     def profile_integral(kind: int, a1: S, a2: S, xa: S, xb: S) -> S:
@@ -104,7 +108,8 @@ def forward_sweep(S):
 
     @wp.func
     def section_mass(mu: S, sigma: S, c: S, side: S):
-        """Mass m and first moment ms (about P) per unit length of a cross-section: rod + membrane strip along side*a."""
+        """Mass m and first moment ms (about P) per unit length of a cross-section: rod + membrane strip along
+        side*a."""
         return mu + sigma * c, vec3(zero, zero, side * sigma * c * c * half)
 
     @wp.func
@@ -114,12 +119,15 @@ def forward_sweep(S):
         m, ms = section_mass(mu, sigma, c, side)
         r2 = rle * rle
         strip = sigma * c * c * c / S(3.0)
-        I = mat33(mu * r2 * half + strip, zero, zero, zero, mu * r2 * S(0.25) + strip, zero, zero, zero, mu * r2 * S(0.25))
+        I = mat33(
+            mu * r2 * half + strip, zero, zero, zero, mu * r2 * S(0.25) + strip, zero, zero, zero, mu * r2 * S(0.25)
+        )
         return sp.rigid_inertia(m, ms, I)
 
     @wp.func
     def wing_mount(w: int, beta: S) -> mat33:
-        """Fixed rotation thorax -> wing frame at r = 0: columns (s, n, a); right: (-y, x, z), left: (y, x, -z), tilted by beta about y."""
+        """Fixed rotation thorax -> wing frame at r = 0: columns (s, n, a); right: (-y, x, z), left: (y, x, -z),
+        tilted by beta about y."""
         Ry = sp.rot_axis(1, beta)
         if w == 0:
             return Ry * mat33(zero, one, zero, -one, zero, zero, zero, zero, one)
@@ -217,11 +225,19 @@ def forward_sweep(S):
                 if kind_y != PROFILE_NONE or kind_z != PROFILE_NONE:
                     py = profile_integral(kind_y, ay1, ay2, xa, x)
                     pz = profile_integral(kind_z, az1, az2, xa, x)
-                    GR, eta, zeta = elementary_rotation(GR, eta, zeta, 0, half * px * hx[0], half * px * hx[1], half * px * hx[2])
-                    GR, eta, zeta = elementary_rotation(GR, eta, zeta, 1, half * py * hy[0], half * py * hy[1], half * py * hy[2])
+                    GR, eta, zeta = elementary_rotation(
+                        GR, eta, zeta, 0, half * px * hx[0], half * px * hx[1], half * px * hx[2]
+                    )
+                    GR, eta, zeta = elementary_rotation(
+                        GR, eta, zeta, 1, half * py * hy[0], half * py * hy[1], half * py * hy[2]
+                    )
                     GR, eta, zeta = elementary_rotation(GR, eta, zeta, 2, pz * hz[0], pz * hz[1], pz * hz[2])
-                    GR, eta, zeta = elementary_rotation(GR, eta, zeta, 1, half * py * hy[0], half * py * hy[1], half * py * hy[2])
-                    GR, eta, zeta = elementary_rotation(GR, eta, zeta, 0, half * px * hx[0], half * px * hx[1], half * px * hx[2])
+                    GR, eta, zeta = elementary_rotation(
+                        GR, eta, zeta, 1, half * py * hy[0], half * py * hy[1], half * py * hy[2]
+                    )
+                    GR, eta, zeta = elementary_rotation(
+                        GR, eta, zeta, 0, half * px * hx[0], half * px * hx[1], half * px * hx[2]
+                    )
                 elif kind_x != PROFILE_NONE:
                     # torsion alone: the two half rotations about s are one exp(q_x A_s) (same one-parameter subgroup)
                     GR, eta, zeta = elementary_rotation(GR, eta, zeta, 0, px * hx[0], px * hx[1], px * hx[2])
@@ -260,9 +276,11 @@ def forward_sweep(S):
                 p_rot = p_rot + weight * wp.dot(fr, eta)
                 out.node_Ma[b, w, i] = Ma
                 out.node_Fav[b, w, i] = fav
-                out.node_strain_rate[b, w, i] = vec3(profile_value(kind_x, ax1, ax2, x) * hx[1],
-                                                     profile_value(kind_y, ay1, ay2, x) * hy[1],
-                                                     profile_value(kind_z, az1, az2, x) * hz[1])
+                out.node_strain_rate[b, w, i] = vec3(
+                    profile_value(kind_x, ax1, ax2, x) * hx[1],
+                    profile_value(kind_y, ay1, ay2, x) * hy[1],
+                    profile_value(kind_z, az1, az2, x) * hz[1],
+                )
                 mass = mass + weight * m_u
                 first = first + weight * (m_u * Gp + GR * ms_u)
                 out.node_R[b, w, i] = GR
@@ -290,7 +308,12 @@ def forward_sweep(S):
             out.power_rotational[b, w] = p_rot
             out.pitch_rate[b, w] = pl[1]
 
-    ns = types.SimpleNamespace(wing_forward_sweep=wing_forward_sweep, joint_pose=joint_pose, chord=chord,
-                               section_inertia=section_inertia, elementary_rotation=elementary_rotation,
-                               harmonic_law=harmonic_law)
+    ns = types.SimpleNamespace(
+        wing_forward_sweep=wing_forward_sweep,
+        joint_pose=joint_pose,
+        chord=chord,
+        section_inertia=section_inertia,
+        elementary_rotation=elementary_rotation,
+        harmonic_law=harmonic_law,
+    )
     return ns

@@ -21,8 +21,14 @@ def metrics(S):
     vec3 = sp.vec3
     zero = S(0.0)
     D = device_types(S)
-    Model, ThoraxState, SweepOutput, Observation, InternalWrench, MetricSums = D.Model, D.ThoraxState, D.SweepOutput, \
-        D.Observation, D.InternalWrench, D.MetricSums
+    Model, ThoraxState, SweepOutput, Observation, InternalWrench, MetricSums = (
+        D.Model,
+        D.ThoraxState,
+        D.SweepOutput,
+        D.Observation,
+        D.InternalWrench,
+        D.MetricSums,
+    )
 
     @wp.func
     def max_keep_nonfinite(a: S, x: S) -> S:
@@ -36,9 +42,13 @@ def metrics(S):
     @wp.kernel(module=MOD)
     def accumulate_metrics(
         # model
-        model: Model, weight: S,
+        model: Model,
+        weight: S,
         # state in: the observed state, its sweep, observation and internal wrench
-        state: ThoraxState, sweep: SweepOutput, obs: Observation, lam: InternalWrench,
+        state: ThoraxState,
+        sweep: SweepOutput,
+        obs: Observation,
+        lam: InternalWrench,
         # output (accumulated in place: diagnostics, not part of the differentiable step)
         acc: MetricSums,
     ):
@@ -53,12 +63,16 @@ def metrics(S):
         lam_n = zero
         lam_a = zero
         for w in range(2):
-            f_j = sp.lin(sweep.aero_stationary[b, w]) + sp.lin(sweep.aero_rotational[b, w]) \
+            f_j = (
+                sp.lin(sweep.aero_stationary[b, w])
+                + sp.lin(sweep.aero_rotational[b, w])
                 + sp.lin(lam.added_mass_wrench[b, w])
+            )
             F = F + R_o * (obs.joint_R[b, w] * f_j)
             p_air = p_air + sweep.power_stationary[b, w] + sweep.power_rotational[b, w] + lam.power_added_mass[b, w]
-            p_mech = p_mech + obs.joint_torque[b, w] * obs.joint_rate[b, w] + lam.power_strain[b, w] \
-                + lam.power_pitch[b, w]
+            p_mech = (
+                p_mech + obs.joint_torque[b, w] * obs.joint_rate[b, w] + lam.power_strain[b, w] + lam.power_pitch[b, w]
+            )
             tau = max_keep_nonfinite(tau, wp.abs(obs.joint_torque[b, w]))
             for i in range(model.nodes):
                 L6 = lam.field[b, w, i]

@@ -11,7 +11,6 @@ Warp's own ``spatial_vector`` helpers use (angular, linear) order and are not us
 Functions are built once per scalar type (float32 / float64) by :func:`spatial`.
 """
 
-
 import functools
 import os
 import types
@@ -238,18 +237,28 @@ def spatial(S):
         y = q[2]
         z = q[3]
         two = S(2.0)
-        return mat33(one - two * (y * y + z * z), two * (x * y - w * z), two * (x * z + w * y),
-                     two * (x * y + w * z), one - two * (x * x + z * z), two * (y * z - w * x),
-                     two * (x * z - w * y), two * (y * z + w * x), one - two * (x * x + y * y))
+        return mat33(
+            one - two * (y * y + z * z),
+            two * (x * y - w * z),
+            two * (x * z + w * y),
+            two * (x * y + w * z),
+            one - two * (x * x + z * z),
+            two * (y * z - w * x),
+            two * (x * z - w * y),
+            two * (y * z + w * x),
+            one - two * (x * x + y * y),
+        )
 
     @wp.func
     def quat_rate(q: vec4, W: vec3) -> vec4:
         """dq/dt = q (x) (0, Omega) / 2 for body angular velocity Omega."""
         h = S(0.5)
-        return vec4(h * (-q[1] * W[0] - q[2] * W[1] - q[3] * W[2]),
-                    h * (q[0] * W[0] + q[2] * W[2] - q[3] * W[1]),
-                    h * (q[0] * W[1] + q[3] * W[0] - q[1] * W[2]),
-                    h * (q[0] * W[2] + q[1] * W[1] - q[2] * W[0]))
+        return vec4(
+            h * (-q[1] * W[0] - q[2] * W[1] - q[3] * W[2]),
+            h * (q[0] * W[0] + q[2] * W[2] - q[3] * W[1]),
+            h * (q[0] * W[1] + q[3] * W[0] - q[1] * W[2]),
+            h * (q[0] * W[2] + q[1] * W[1] - q[2] * W[0]),
+        )
 
     ns = types.SimpleNamespace(**{k: v for k, v in locals().items() if isinstance(v, wp.Function)})
     ns.vec3, ns.vec4, ns.vec6, ns.mat33, ns.mat66, ns.S = vec3, vec4, vec6, mat33, mat66, S

@@ -3,7 +3,6 @@ thorax pose (position + unit quaternion, renormalised each step) and twist, obse
 reaction wrenches (6)/(7)/(22), joint torques and the total momentum.  One thread per instance.
 """
 
-
 import functools
 import types
 
@@ -23,8 +22,13 @@ def thorax_dynamics(S):
     MOD = kernel_module(S)
     fsw = forward_sweep(S)
     D = device_types(S)
-    Model, ThoraxState, StageRates, SweepOutput, Observation = D.Model, D.ThoraxState, D.StageRates, D.SweepOutput, \
-        D.Observation
+    Model, ThoraxState, StageRates, SweepOutput, Observation = (
+        D.Model,
+        D.ThoraxState,
+        D.StageRates,
+        D.SweepOutput,
+        D.Observation,
+    )
     MODE_FREE, MODE_PRESCRIBED = int(Mode.FREE), int(Mode.PRESCRIBED)
     vec3, vec4, vec6, mat33, mat66 = sp.vec3, sp.vec4, sp.vec6, sp.mat33, sp.mat66
     zero = S(0.0)
@@ -67,9 +71,13 @@ def thorax_dynamics(S):
         # model
         model: Model,
         # state in: the step's start y0 and the stage state y_s (whose sweep is ``sweep``)
-        y0: ThoraxState, ys: ThoraxState, sweep: SweepOutput, c_next: S,
+        y0: ThoraxState,
+        ys: ThoraxState,
+        sweep: SweepOutput,
+        c_next: S,
         # outputs: the stage rates k and the next stage state y0 + c_next h k (p, q, eta, t)
-        k_out: StageRates, y_next_out: ThoraxState,
+        k_out: StageRates,
+        y_next_out: ThoraxState,
     ):
         """One RK4 stage: derivative at the stage state via (10), and the next stage state y0 + c h k."""
         b = wp.tid()
@@ -93,7 +101,12 @@ def thorax_dynamics(S):
         # model
         model: Model,
         # state in: y0, the last stage state and its sweep, the rates of stages 1-3
-        y0: ThoraxState, ys: ThoraxState, sweep: SweepOutput, k1: StageRates, k2: StageRates, k3: StageRates,
+        y0: ThoraxState,
+        ys: ThoraxState,
+        sweep: SweepOutput,
+        k1: StageRates,
+        k2: StageRates,
+        k3: StageRates,
         # output
         state_out: ThoraxState,
     ):
@@ -145,9 +158,12 @@ def thorax_dynamics(S):
     @wp.kernel(module=MOD)
     def observe(
         # model
-        model: Model, mode: int,
+        model: Model,
+        mode: int,
         # state in: the thorax state, its observation sweep (store_nodes = 1), the prescribed eta_dot_o
-        state: ThoraxState, sweep: SweepOutput, prescribed: wp.array(dtype=vec6),
+        state: ThoraxState,
+        sweep: SweepOutput,
+        prescribed: wp.array(dtype=vec6),
         # output
         out: Observation,
     ):
@@ -210,8 +226,14 @@ def thorax_dynamics(S):
         momentum)."""
         b = wp.tid()
         M0p = thorax_inertia(model, b) + sweep.M_plus[b, 0] + sweep.M_plus[b, 1]
-        eta_out[b] = -sp.spd_solve6(M0p, sweep.momentum[b, 0] + sweep.momentum[b, 1] + sweep.fluid_impulse[b, 0]
-                                    + sweep.fluid_impulse[b, 1])
+        eta_out[b] = -sp.spd_solve6(
+            M0p, sweep.momentum[b, 0] + sweep.momentum[b, 1] + sweep.fluid_impulse[b, 0] + sweep.fluid_impulse[b, 1]
+        )
 
-    return types.SimpleNamespace(rk4_stage=rk4_stage, rk4_finish=rk4_finish, observe=observe,
-                                 zero_impulse_twist=zero_impulse_twist, thorax_inertia=thorax_inertia)
+    return types.SimpleNamespace(
+        rk4_stage=rk4_stage,
+        rk4_finish=rk4_finish,
+        observe=observe,
+        zero_impulse_twist=zero_impulse_twist,
+        thorax_inertia=thorax_inertia,
+    )

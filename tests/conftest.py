@@ -30,9 +30,12 @@ def vee(H):
 
 # ---------------------------------------------------------------- devices (MJWarp conftest / Newton get_test_devices)
 def pytest_addoption(parser):
-    parser.addoption("--device", action="append", default=None,
-                     help="device for the per-device tests (repeatable): cpu, cuda, cuda:N (default: cpu and, when "
-                          "present, cuda:0)")
+    parser.addoption(
+        "--device",
+        action="append",
+        default=None,
+        help="device for the per-device tests (repeatable): cpu, cuda, cuda:N (default: cpu and, when present, cuda:0)",
+    )
 
 
 def pytest_configure(config):
@@ -54,8 +57,9 @@ def devices_under_test(config):
 def pytest_generate_tests(metafunc):
     if "device" in metafunc.fixturenames:
         devs = devices_under_test(metafunc.config)
-        metafunc.parametrize("device", [pytest.param(d, marks=pytest.mark.cuda) if d.startswith("cuda") else d
-                                        for d in devs])
+        metafunc.parametrize(
+            "device", [pytest.param(d, marks=pytest.mark.cuda) if d.startswith("cuda") else d for d in devs]
+        )
 
 
 def pytest_collection_modifyitems(config, items):

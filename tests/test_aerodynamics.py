@@ -8,15 +8,24 @@ import warpmoth
 
 RHO = 1.2
 FITS = {
-    "dickinson1999": lambda a: (0.225 + 1.58 * np.sin(np.deg2rad(2.13 * a - 7.20)), 1.92 - 1.55 * np.cos(np.deg2rad(2.04 * a - 9.82))),
+    "dickinson1999": lambda a: (
+        0.225 + 1.58 * np.sin(np.deg2rad(2.13 * a - 7.20)),
+        1.92 - 1.55 * np.cos(np.deg2rad(2.04 * a - 9.82)),
+    ),
     "sinusoidal": lambda a: (1.8 * np.sin(np.deg2rad(2 * a)), 1.9 - 1.5 * np.cos(np.deg2rad(2 * a))),
     "wang2004": lambda a: (1.2 * np.sin(np.deg2rad(2 * a)), 1.4 - np.cos(np.deg2rad(2 * a))),
 }
 
 
 def _still(hawkmoth, **over):
-    o = {"thorax.mode": "tethered", "kinematics.flap.amplitude_deg": 0.0, "kinematics.torsion.profile": "none",
-         "wing.chord.shape": "uniform", "numerics.nodes": 9, "environment.gravity": [0.0, 0.0, 0.0]}
+    o = {
+        "thorax.mode": "tethered",
+        "kinematics.flap.amplitude_deg": 0.0,
+        "kinematics.torsion.profile": "none",
+        "wing.chord.shape": "uniform",
+        "numerics.nodes": 9,
+        "environment.gravity": [0.0, 0.0, 0.0],
+    }
     o.update(over)
     return hawkmoth.with_overrides(o)
 
@@ -24,13 +33,20 @@ def _still(hawkmoth, **over):
 @pytest.mark.parametrize("model", sorted(FITS))
 def test_steady_translation_gives_closed_form_lift_and_drag(hawkmoth, model):
     """Rigid flat wings in a uniform wind U along x, chord inclined by the root pitch: L = 1/2 rho U^2 C_L(alpha) S,
-    D = 1/2 rho U^2 C_D(alpha) S, alpha = 90 deg - pitch, for alpha in (0, 90) and the mirrored (negative) inclination."""
+    D = 1/2 rho U^2 C_D(alpha) S, alpha = 90 deg - pitch, for alpha in (0, 90) and the mirrored (negative)
+    inclination."""
     U = 2.0
     S_total = 2 * hawkmoth["wing.span"] * hawkmoth["wing.chord.max"]
     for alpha in (8.0, 25.0, 45.0, 60.0, 82.0):
         for sign in (1.0, -1.0):
-            sc = _still(hawkmoth, **{"environment.wind": [U, 0.0, 0.0], "aerodynamics.coefficients": model,
-                                     "kinematics.pitch.offset_deg": sign * (90.0 - alpha)})
+            sc = _still(
+                hawkmoth,
+                **{
+                    "environment.wind": [U, 0.0, 0.0],
+                    "aerodynamics.coefficients": model,
+                    "kinematics.pitch.offset_deg": sign * (90.0 - alpha),
+                },
+            )
             res = warpmoth.Simulator(sc).run(periods=0.02, record_every=1)
             F = res.aero_force[0, 0]  # [2 wings, 3 components, 3]
             cl, cd = FITS[model](alpha)
@@ -41,8 +57,11 @@ def test_steady_translation_gives_closed_form_lift_and_drag(hawkmoth, model):
 
 def test_rho_zero_switches_aerodynamics_off_exactly(hawkmoth):
     base = warpmoth.Simulator(hawkmoth.with_overrides({"environment.air_density": 0.0})).run(periods=1, record_every=10)
-    off = warpmoth.Simulator(hawkmoth.with_overrides({"aerodynamics.stationary": False, "aerodynamics.rotational": False,
-                                                      "aerodynamics.added_mass": False})).run(periods=1, record_every=10)
+    off = warpmoth.Simulator(
+        hawkmoth.with_overrides(
+            {"aerodynamics.stationary": False, "aerodynamics.rotational": False, "aerodynamics.added_mass": False}
+        )
+    ).run(periods=1, record_every=10)
     np.testing.assert_array_equal(base.aero_force, 0.0)
     np.testing.assert_array_equal(base.position, off.position)
     np.testing.assert_array_equal(base.joint_torque, off.joint_torque)
@@ -54,8 +73,13 @@ def test_reversed_flapping_mirrors_forces(hawkmoth):
     """r -> -r with the torsion and pitch negated is the mirror image x -> -x: same vertical force, opposite x force."""
     over = {"thorax.mode": "tethered", "kinematics.pitch.amplitude_deg": 10.0, "kinematics.pitch.phase_deg": 60.0}
     a = warpmoth.Simulator(hawkmoth.with_overrides(over)).run(periods=1, record_every=5)
-    over.update({"kinematics.flap.amplitude_deg": -60.0, "kinematics.torsion.alpha1": -hawkmoth["kinematics.torsion.alpha1"],
-                 "kinematics.pitch.amplitude_deg": -10.0})
+    over.update(
+        {
+            "kinematics.flap.amplitude_deg": -60.0,
+            "kinematics.torsion.alpha1": -hawkmoth["kinematics.torsion.alpha1"],
+            "kinematics.pitch.amplitude_deg": -10.0,
+        }
+    )
     b = warpmoth.Simulator(hawkmoth.with_overrides(over)).run(periods=1, record_every=5)
     scale = np.abs(a.aero_force).max()
     assert scale > 1e-3
@@ -77,8 +101,15 @@ def test_symmetric_flapping_has_no_lateral_force_roll_or_yaw(hawkmoth):
 
 def test_rotational_force_zero_without_pitch_rate_and_closed_form_when_pitching(hawkmoth):
     U, amp, x_ac = 1.5, 30.0, hawkmoth["aerodynamics.center_chord_fraction"]
-    sc = _still(hawkmoth, **{"environment.wind": [U, 0.0, 0.0], "kinematics.pitch.amplitude_deg": amp,
-                             "kinematics.pitch.offset_deg": 20.0, "aerodynamics.added_mass": False})
+    sc = _still(
+        hawkmoth,
+        **{
+            "environment.wind": [U, 0.0, 0.0],
+            "kinematics.pitch.amplitude_deg": amp,
+            "kinematics.pitch.offset_deg": 20.0,
+            "aerodynamics.added_mass": False,
+        },
+    )
     res = warpmoth.Simulator(sc).run(periods=1, record_every=10)
     w = 2 * np.pi * sc["kinematics.flap.frequency"]
     l, c = sc["wing.span"], sc["wing.chord.max"]
@@ -96,12 +127,15 @@ def test_rotational_force_zero_without_pitch_rate_and_closed_form_when_pitching(
         c_rot = np.pi * (0.75 - x_ac)  # "auto": thin-airfoil 3/4-chord circulation relative to the x_ac velocity
         expected = RHO * c**2 * q * c_rot * (-psid) * n_w * l
         np.testing.assert_allclose(res.aero_force[k, 0, 0, 1], expected, rtol=1e-10, atol=1e-14)
-    still = warpmoth.Simulator(sc.with_overrides({"kinematics.pitch.amplitude_deg": 0.0})).run(periods=0.2, record_every=5)
+    still = warpmoth.Simulator(sc.with_overrides({"kinematics.pitch.amplitude_deg": 0.0})).run(
+        periods=0.2, record_every=5
+    )
     np.testing.assert_array_equal(still.aero_force[:, :, :, 1], 0.0)
 
 
 def test_added_mass_of_plate_accelerated_normal_to_itself(hawkmoth):
-    """Thorax (and rigid, still wings) accelerated along x, the wings' normal: F_add = -m_add a, m_add = rho pi c^2/4 per span."""
+    """Thorax (and rigid, still wings) accelerated along x, the wings' normal: F_add = -m_add a, m_add = rho pi c^2/4
+    per span."""
     sc = _still(hawkmoth, **{"wing.chord.shape": "elliptic", "numerics.nodes": 17})
     sim = warpmoth.Simulator(sc)
     st = set_state(sim, [0, 0, 0], [1, 0, 0, 0], np.zeros(6), 0.0)
@@ -124,8 +158,14 @@ def test_energy_balance_with_aerodynamics(hawkmoth):
     approximation of the strain power integral: second order in 1/N, independent of the step."""
     res = {}
     for n, spp in ((17, 200), (33, 200), (65, 200), (33, 400)):
-        sc = hawkmoth.with_overrides({"numerics.nodes": n, "numerics.steps_per_period": spp, "aerodynamics.coefficients":
-                                      "sinusoidal", "kinematics.pitch.amplitude_deg": 15.0})
+        sc = hawkmoth.with_overrides(
+            {
+                "numerics.nodes": n,
+                "numerics.steps_per_period": spp,
+                "aerodynamics.coefficients": "sinusoidal",
+                "kinematics.pitch.amplitude_deg": 15.0,
+            }
+        )
         r = warpmoth.Simulator(sc).run(periods=1)
         h = r.time[1, 0] - r.time[0, 0]
         K = r.kinetic_energy[:, 0]
@@ -157,8 +197,9 @@ def test_mean_lift_converges(hawkmoth):
         smooth = hawkmoth.with_overrides({"aerodynamics.coefficients": "sinusoidal", "aerodynamics.rotational": rot})
         lifts = []
         for spp in (100, 200, 400, 800):
-            r = warpmoth.Simulator(smooth.with_overrides({"numerics.steps_per_period": spp})).run(periods=2,
-                                                                                                 record_every=spp // 50)
+            r = warpmoth.Simulator(smooth.with_overrides({"numerics.steps_per_period": spp})).run(
+                periods=2, record_every=spp // 50
+            )
             lifts.append(r.period_mean(r.lift)[0])
         d = np.abs(np.diff(lifts))
         orders = np.log2(d[:-1] / d[1:])
@@ -169,10 +210,17 @@ def test_prescribed_motion_equals_wind_galilean_invariance(hawkmoth):
     """A thorax carried at constant velocity U through still air (prescribed mode) feels the same aerodynamic forces
     as a tethered thorax in a wind -U, and moves as x = U t; the holding wrench is reported."""
     U = 1.3
-    moving = hawkmoth.with_overrides({"thorax.mode": "prescribed", "initial.zero_momentum": False,
-                                      "initial.twist": [U, 0, 0, 0, 0, 0], "environment.gravity": [0.0, 0.0, 0.0]})
-    windy = hawkmoth.with_overrides({"thorax.mode": "tethered", "environment.wind": [-U, 0.0, 0.0],
-                                     "environment.gravity": [0.0, 0.0, 0.0]})
+    moving = hawkmoth.with_overrides(
+        {
+            "thorax.mode": "prescribed",
+            "initial.zero_momentum": False,
+            "initial.twist": [U, 0, 0, 0, 0, 0],
+            "environment.gravity": [0.0, 0.0, 0.0],
+        }
+    )
+    windy = hawkmoth.with_overrides(
+        {"thorax.mode": "tethered", "environment.wind": [-U, 0.0, 0.0], "environment.gravity": [0.0, 0.0, 0.0]}
+    )
     a = warpmoth.Simulator(moving).run(periods=1, record_every=10)
     b = warpmoth.Simulator(windy).run(periods=1, record_every=10)
     np.testing.assert_allclose(a.position[:, 0, 0], U * a.time[:, 0], rtol=1e-12, atol=1e-15)

@@ -6,20 +6,25 @@ import warpmoth
 
 
 def test_instance_in_mixed_batch_equals_solo_run(hawkmoth):
-    params = {"kinematics.flap.amplitude_deg": np.array([60.0, 45.0, 70.0]),
-              "kinematics.torsion.alpha1": np.array([15.5, 0.0, 25.0]),
-              "thorax.mass": np.array([1.62e-3, 2.0e-3, 1.2e-3]),
-              "wing.span": np.array([0.055, 0.045, 0.06]),
-              "kinematics.flap.frequency": np.array([25.0, 30.0, 20.0]),
-              "wing.root_position": np.array([[0, -0.005, 0], [0.002, -0.004, 0.001], [0, -0.006, 0]])}
+    params = {
+        "kinematics.flap.amplitude_deg": np.array([60.0, 45.0, 70.0]),
+        "kinematics.torsion.alpha1": np.array([15.5, 0.0, 25.0]),
+        "thorax.mass": np.array([1.62e-3, 2.0e-3, 1.2e-3]),
+        "wing.span": np.array([0.055, 0.045, 0.06]),
+        "kinematics.flap.frequency": np.array([25.0, 30.0, 20.0]),
+        "wing.root_position": np.array([[0, -0.005, 0], [0.002, -0.004, 0.001], [0, -0.006, 0]]),
+    }
     batch = warpmoth.Simulator(hawkmoth, batch=3, params=params).run(periods=2, record_every=25)
     assert len({tuple(x) for x in batch.position[-1]}) == 3  # designs differ
     for i in range(3):
-        solo_sc = hawkmoth.with_overrides({k: (v[i].tolist() if v.ndim > 1 else float(v[i])) for k, v in params.items()})
+        solo_sc = hawkmoth.with_overrides(
+            {k: (v[i].tolist() if v.ndim > 1 else float(v[i])) for k, v in params.items()}
+        )
         solo = warpmoth.Simulator(solo_sc).run(periods=2, record_every=25)
         for name in ("time", "position", "quaternion", "twist", "joint_torque", "reaction_wrench", "momentum"):
-            np.testing.assert_allclose(getattr(batch, name)[:, i], getattr(solo, name)[:, 0], rtol=1e-13, atol=1e-18,
-                                       err_msg=name)
+            np.testing.assert_allclose(
+                getattr(batch, name)[:, i], getattr(solo, name)[:, 0], rtol=1e-13, atol=1e-18, err_msg=name
+            )
 
 
 def test_diverging_instance_is_flagged_and_spoils_nothing(hawkmoth):

@@ -14,11 +14,22 @@ def _run(sc, periods=5, spp=None):
 def test_momentum_conserved_to_integrator_accuracy(hawkmoth):
     """Vacuum, no gravity, flapping + torsion + bending: momentum drift <= 1e-6 of m_wing r0 w l at the default
     step, ~16x smaller at half the step (RK4); the centre of mass stays put."""
-    sc = hawkmoth.with_overrides({"environment.gravity": [0.0, 0.0, 0.0], "environment.air_density": 0.0,
-                                  "kinematics.bending_z.profile": "exp_saturating",
-                                  "kinematics.bending_z.alpha1": 5.0})
-    scale = sc["wing.mass"] * np.deg2rad(sc["kinematics.flap.amplitude_deg"]) * 2 * np.pi * sc["kinematics.flap.frequency"] \
+    sc = hawkmoth.with_overrides(
+        {
+            "environment.gravity": [0.0, 0.0, 0.0],
+            "environment.air_density": 0.0,
+            "kinematics.bending_z.profile": "exp_saturating",
+            "kinematics.bending_z.alpha1": 5.0,
+        }
+    )
+    scale = (
+        sc["wing.mass"]
+        * np.deg2rad(sc["kinematics.flap.amplitude_deg"])
+        * 2
+        * np.pi
+        * sc["kinematics.flap.frequency"]
         * sc["wing.span"]
+    )
     spp = sc["numerics.steps_per_period"]
     r1, r2 = _run(sc), _run(sc, spp=2 * spp)
     d1 = np.abs(r1.momentum[:, 0] - r1.momentum[0, 0]).max()

@@ -31,8 +31,12 @@ def _host_impulse(sim, st):
     w = np.full(N, l / (N - 1))
     w[[0, -1]] *= 0.5
     c = sc["wing.chord.max"] * np.sqrt(np.maximum(1 - (2 * x / l - 1) ** 2, 0.0))
-    mw, lef, rle, rho = sc["wing.mass"], sc["wing.leading_edge.mass_fraction"], sc["wing.leading_edge.radius"], \
-        sc["environment.air_density"]
+    mw, lef, rle, rho = (
+        sc["wing.mass"],
+        sc["wing.leading_edge.mass_fraction"],
+        sc["wing.leading_edge.radius"],
+        sc["environment.air_density"],
+    )
     mu, sigma = mw * lef / l, mw * (1 - lef) / (w * c).sum()
     st_np = st.numpy()
     Ro = warpmoth.simulator.quat_to_matrix(st_np["q"][0])
@@ -69,13 +73,20 @@ def _host_impulse(sim, st):
 def test_zero_momentum_start_zeroes_the_total_impulse_with_air_on(hawkmoth):
     """initial.zero_momentum with the air on: structural momentum + added-mass impulse = 0 at t = 0 to round-off
     (host-side section formulas), while the structural momentum alone is not zero; Result reports both."""
-    sc = hawkmoth.with_overrides({"numerics.nodes": 16, "initial.euler_deg": [10.0, -20.0, 5.0],
-                                  "initial.position": [0.01, -0.02, 0.03]})
+    sc = hawkmoth.with_overrides(
+        {"numerics.nodes": 16, "initial.euler_deg": [10.0, -20.0, 5.0], "initial.position": [0.01, -0.02, 0.03]}
+    )
     sim = warpmoth.Simulator(sc)
     st = sim.initial_state()
     Hs, Hf = _host_impulse(sim, st)
-    scale = sc["wing.mass"] * np.deg2rad(sc["kinematics.flap.amplitude_deg"]) * 2 * np.pi * \
-        sc["kinematics.flap.frequency"] * sc["wing.span"]
+    scale = (
+        sc["wing.mass"]
+        * np.deg2rad(sc["kinematics.flap.amplitude_deg"])
+        * 2
+        * np.pi
+        * sc["kinematics.flap.frequency"]
+        * sc["wing.span"]
+    )
     assert np.abs(Hs[:3]).max() > 0.1 * scale  # the air's impulse matters: the structure alone is not at rest
     np.testing.assert_allclose(Hs[:3] + Hf[:3], 0.0, atol=1e-12 * scale)
     np.testing.assert_allclose(Hs[3:] + Hf[3:], 0.0, atol=1e-12 * scale * sc["wing.span"])
@@ -100,12 +111,23 @@ def test_pitching_plate_gives_the_thin_airfoil_circulation_force(hawkmoth, x_ac)
     w = 2 * np.pi * f
     psi0 = 8.0e-5  # rad: pitch angle at t = 0 (small angle of attack)
     amp = 1.0e-4 * U / (w * c)  # rad: pitch rate amp * w gives Omega c / U = 1e-4
-    sc = hawkmoth.with_overrides({
-        "thorax.mode": "tethered", "environment.gravity": [0.0, 0.0, 0.0], "environment.wind": [0.0, 0.0, -U],
-        "wing.chord.shape": "uniform", "kinematics.flap.amplitude_deg": 0.0, "kinematics.torsion.profile": "none",
-        "kinematics.pitch.offset_deg": float(np.degrees(psi0)), "kinematics.pitch.amplitude_deg": float(np.degrees(amp)),
-        "aerodynamics.coefficients": "thin_airfoil", "aerodynamics.added_mass": False,
-        "aerodynamics.center_chord_fraction": x_ac, "numerics.nodes": 5, "numerics.steps_per_period": 4})
+    sc = hawkmoth.with_overrides(
+        {
+            "thorax.mode": "tethered",
+            "environment.gravity": [0.0, 0.0, 0.0],
+            "environment.wind": [0.0, 0.0, -U],
+            "wing.chord.shape": "uniform",
+            "kinematics.flap.amplitude_deg": 0.0,
+            "kinematics.torsion.profile": "none",
+            "kinematics.pitch.offset_deg": float(np.degrees(psi0)),
+            "kinematics.pitch.amplitude_deg": float(np.degrees(amp)),
+            "aerodynamics.coefficients": "thin_airfoil",
+            "aerodynamics.added_mass": False,
+            "aerodynamics.center_chord_fraction": x_ac,
+            "numerics.nodes": 5,
+            "numerics.steps_per_period": 4,
+        }
+    )
     sim = warpmoth.Simulator(sc)
     assert sim.model.arrays["rotational_coefficient"][0] == pytest.approx(np.pi * (0.75 - x_ac), rel=1e-15)
     res = sim.run(periods=0.25)
@@ -126,11 +148,16 @@ def test_pitching_plate_gives_the_thin_airfoil_circulation_force(hawkmoth, x_ac)
 
 
 def test_rotational_coefficient_number_overrides_auto(hawkmoth):
-    sim = warpmoth.Simulator(hawkmoth.with_overrides({"aerodynamics.rotational_coefficient": 1.55}), batch=2,
-                             params={"aerodynamics.center_chord_fraction": [0.1, 0.4]})
+    sim = warpmoth.Simulator(
+        hawkmoth.with_overrides({"aerodynamics.rotational_coefficient": 1.55}),
+        batch=2,
+        params={"aerodynamics.center_chord_fraction": [0.1, 0.4]},
+    )
     np.testing.assert_array_equal(sim.model.arrays["rotational_coefficient"], [1.55, 1.55])
     sim = warpmoth.Simulator(hawkmoth, batch=2, params={"aerodynamics.center_chord_fraction": [0.1, 0.4]})
-    np.testing.assert_allclose(sim.model.arrays["rotational_coefficient"], np.pi * (0.75 - np.array([0.1, 0.4])), rtol=1e-15)
+    np.testing.assert_allclose(
+        sim.model.arrays["rotational_coefficient"], np.pi * (0.75 - np.array([0.1, 0.4])), rtol=1e-15
+    )
 
 
 def test_tethered_means_zero_in_phase_and_independent_of_time_rounding(hawkmoth):
@@ -161,12 +188,15 @@ def test_tethered_divergence_is_flagged_in_run_and_scan_metrics(hawkmoth, alpha1
     means (not 0 or -3e17 N "ok"), and leaves the other instance of its batch untouched."""
     sc = hawkmoth.with_overrides({"thorax.mode": "tethered", "numerics.nodes": 8, "numerics.steps_per_period": 20})
     ok_lift = warpmoth.Simulator(sc).run(periods=2).aero_summary()["mean_lift_N"][0]
-    sim = warpmoth.Simulator(sc, batch=2, params={"kinematics.torsion.alpha1": [alpha1, sc["kinematics.torsion.alpha1"]]})
+    sim = warpmoth.Simulator(
+        sc, batch=2, params={"kinematics.torsion.alpha1": [alpha1, sc["kinematics.torsion.alpha1"]]}
+    )
     r = sim.run(periods=2)
     assert r.status.tolist() == [1, 0]
     lift = r.aero_summary()["mean_lift_N"]
     assert np.isnan(lift[0]) and lift[1] == ok_lift
-    m = warpmoth.Simulator(sc, batch=2, params={"kinematics.torsion.alpha1": [alpha1, sc["kinematics.torsion.alpha1"]]}) \
-        .run_metrics(periods=2)
+    m = warpmoth.Simulator(
+        sc, batch=2, params={"kinematics.torsion.alpha1": [alpha1, sc["kinematics.torsion.alpha1"]]}
+    ).run_metrics(periods=2)
     assert m["status"].tolist() == [1, 0]
     assert m["mean_lift_N"][1] == pytest.approx(ok_lift, rel=1e-12)

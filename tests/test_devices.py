@@ -17,13 +17,18 @@ NAMES = ("position", "twist", "joint_torque", "momentum", "impulse", "internal_w
 
 def _designs(B=8, seed=0):
     rng = np.random.default_rng(seed)
-    return {"kinematics.flap.amplitude_deg": rng.uniform(40, 80, B), "kinematics.torsion.alpha1": rng.uniform(0, 30, B),
-            "kinematics.torsion.phase_deg": rng.uniform(0, 180, B), "wing.span": rng.uniform(0.045, 0.06, B)}
+    return {
+        "kinematics.flap.amplitude_deg": rng.uniform(40, 80, B),
+        "kinematics.torsion.alpha1": rng.uniform(0, 30, B),
+        "kinematics.torsion.phase_deg": rng.uniform(0, 180, B),
+        "wing.span": rng.uniform(0.045, 0.06, B),
+    }
 
 
 def _run(device):
-    sc = warpmoth.load_scene("hawkmoth", {"numerics.nodes": 16, "numerics.steps_per_period": 100,
-                                          "kinematics.pitch.amplitude_deg": 10.0})
+    sc = warpmoth.load_scene(
+        "hawkmoth", {"numerics.nodes": 16, "numerics.steps_per_period": 100, "kinematics.pitch.amplitude_deg": 10.0}
+    )
     r = warpmoth.Simulator(sc, batch=8, device=device, params=_designs()).run(periods=1, record_every=25, snapshots=2)
     return {n: getattr(r, n) for n in NAMES} | {"status": r.status}
 

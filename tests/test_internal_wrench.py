@@ -15,8 +15,13 @@ def _lambda(sc, t):
 def test_closure_root_wrench_equals_F_j_of_eq22(hawkmoth):
     """Lambda integrated from Lambda(l) = 0 reaches F_j = M_j eta_dot_j + F_gyr,j - F_ext,j at the root, for a free
     moth with flapping, torsion, bending, pitch and gravity, at several times, in float64 and float32."""
-    sc = hawkmoth.with_overrides({"kinematics.bending_z.profile": "exp_saturating", "kinematics.bending_z.alpha1": 6.0,
-                                  "kinematics.pitch.amplitude_deg": 15.0})
+    sc = hawkmoth.with_overrides(
+        {
+            "kinematics.bending_z.profile": "exp_saturating",
+            "kinematics.bending_z.alpha1": 6.0,
+            "kinematics.pitch.amplitude_deg": 15.0,
+        }
+    )
     for prec, tol in (("float64", 1e-11), ("float32", 2e-4)):
         s = sc.with_overrides({"numerics.precision": prec})
         sim = warpmoth.Simulator(s)
@@ -36,9 +41,16 @@ def test_closure_root_wrench_equals_F_j_of_eq22(hawkmoth):
 
 def test_static_wing_in_gravity_matches_closed_form(hawkmoth):
     """Tethered moth, wings still and straight, uniform chord: the inboard part holds the outboard part's weight."""
-    sc = hawkmoth.with_overrides({"thorax.mode": "tethered", "kinematics.flap.amplitude_deg": 0.0, "environment.air_density": 0.0,
-                                  "kinematics.torsion.profile": "none", "wing.chord.shape": "uniform",
-                                  "numerics.nodes": 11})
+    sc = hawkmoth.with_overrides(
+        {
+            "thorax.mode": "tethered",
+            "kinematics.flap.amplitude_deg": 0.0,
+            "environment.air_density": 0.0,
+            "kinematics.torsion.profile": "none",
+            "wing.chord.shape": "uniform",
+            "numerics.nodes": 11,
+        }
+    )
     sim, o = _lambda(sc, 0.0)
     l, c, m = sc["wing.span"], sc["wing.chord.max"], sc["wing.mass"]
     lef = sc["wing.leading_edge.mass_fraction"]

@@ -39,12 +39,20 @@ def test_torsion_only_matches_closed_form(hawkmoth):
 
 
 def _scene_general(hawkmoth, nodes=9):
-    return hawkmoth.with_overrides({
-        "numerics.nodes": nodes, "kinematics.pitch.amplitude_deg": 20.0, "kinematics.pitch.phase_deg": 30.0,
-        "kinematics.bending_z.profile": "exp_saturating", "kinematics.bending_z.alpha1": 8.0,
-        "kinematics.bending_z.phase_deg": 45.0, "kinematics.bending_y.profile": "uniform",
-        "kinematics.bending_y.alpha1": 3.0, "kinematics.flap.higher_amplitude_deg": [10.0],
-        "kinematics.flap.higher_phase_deg": [20.0]})
+    return hawkmoth.with_overrides(
+        {
+            "numerics.nodes": nodes,
+            "kinematics.pitch.amplitude_deg": 20.0,
+            "kinematics.pitch.phase_deg": 30.0,
+            "kinematics.bending_z.profile": "exp_saturating",
+            "kinematics.bending_z.alpha1": 8.0,
+            "kinematics.bending_z.phase_deg": 45.0,
+            "kinematics.bending_y.profile": "uniform",
+            "kinematics.bending_y.alpha1": 3.0,
+            "kinematics.flap.higher_amplitude_deg": [10.0],
+            "kinematics.flap.higher_phase_deg": [20.0],
+        }
+    )
 
 
 def test_twists_and_accelerations_are_time_derivatives(hawkmoth):
@@ -80,11 +88,19 @@ def test_bent_twisted_wing_converges_to_exponential_at_second_order(hawkmoth, wi
     Kx, Kz = 12.0, 9.0
     errs = []
     for n in (9, 17, 33, 65):
-        sc = hawkmoth.with_overrides({
-            "thorax.mode": "tethered", "numerics.nodes": n, "kinematics.flap.amplitude_deg": 0.0,
-            "kinematics.torsion.profile": "uniform", "kinematics.torsion.alpha1": Kx, "kinematics.torsion.phase_deg": -90.0,
-            "kinematics.bending_z.profile": "uniform", "kinematics.bending_z.alpha1": Kz,
-            "kinematics.bending_z.phase_deg": -90.0})  # h(0) = sin(90 deg) = 1
+        sc = hawkmoth.with_overrides(
+            {
+                "thorax.mode": "tethered",
+                "numerics.nodes": n,
+                "kinematics.flap.amplitude_deg": 0.0,
+                "kinematics.torsion.profile": "uniform",
+                "kinematics.torsion.alpha1": Kx,
+                "kinematics.torsion.phase_deg": -90.0,
+                "kinematics.bending_z.profile": "uniform",
+                "kinematics.bending_z.alpha1": Kz,
+                "kinematics.bending_z.phase_deg": -90.0,
+            }
+        )  # h(0) = sin(90 deg) = 1
         sim = warpmoth.Simulator(sc)
         st = set_state(sim, [0, 0, 0], [1, 0, 0, 0], np.zeros(6), 0.0)
         nk = sim.node_kinematics(st)

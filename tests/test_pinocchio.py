@@ -13,15 +13,25 @@ pin = pytest.importorskip("pinocchio")
 def _qmul(a, b):
     w1, x1, y1, z1 = a
     w2, x2, y2, z2 = b
-    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
+    return np.array(
+        [
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        ]
+    )
 
 
 def _qrot(q):
     w, x, y, z = q
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 class PinMoth:
@@ -34,20 +44,28 @@ class PinMoth:
         a, b, c = sc["thorax.semi_axes"]
         mt = sc["thorax.mass"]
         fid = m.addJoint(0, pin.JointModelFreeFlyer(), pin.SE3.Identity(), "thorax")
-        m.appendBodyToJoint(fid, pin.Inertia(mt, np.zeros(3), mt / 5 * np.diag([b * b + c * c, a * a + c * c, a * a + b * b])),
-                            pin.SE3.Identity())
+        m.appendBodyToJoint(
+            fid,
+            pin.Inertia(mt, np.zeros(3), mt / 5 * np.diag([b * b + c * c, a * a + c * c, a * a + b * b])),
+            pin.SE3.Identity(),
+        )
         l, cmax, mw = sc["wing.span"], sc["wing.chord.max"], sc["wing.mass"]
         lef, rle = sc["wing.leading_edge.mass_fraction"], sc["wing.leading_edge.radius"]
         mu = mw * lef / l
         d = l / n
         xc = (np.arange(n) + 0.5) * d
-        chord = cmax * np.sqrt(np.maximum(1 - (2 * xc / l - 1) ** 2, 0)) if sc["wing.chord.shape"] == "elliptic" \
+        chord = (
+            cmax * np.sqrt(np.maximum(1 - (2 * xc / l - 1) ** 2, 0))
+            if sc["wing.chord.shape"] == "elliptic"
             else np.full(n, cmax)
+        )
         sigma = mw * (1 - lef) / (chord.sum() * d)  # the sliced wing has exactly wing.mass
         self.xc = xc
         root = np.array(sc["wing.root_position"])
-        mounts = [(np.array([[0, 1, 0], [-1, 0, 0], [0, 0, 1]]), root * [1, 1, 1], -1.0),
-                  (np.array([[0, 1, 0], [1, 0, 0], [0, 0, -1]]), root * [1, -1, 1], 1.0)]
+        mounts = [
+            (np.array([[0, 1, 0], [-1, 0, 0], [0, 0, 1]]), root * [1, 1, 1], -1.0),
+            (np.array([[0, 1, 0], [1, 0, 0], [0, 0, -1]]), root * [1, -1, 1], 1.0),
+        ]
         self.flap_v = []
         for R0, P, side in mounts:
             jid = m.addJoint(fid, pin.JointModelRZ(), pin.SE3(R0, P), "flap")
@@ -59,8 +77,9 @@ class PinMoth:
                 ck = chord[k]
                 mk = (mu + sigma * ck) * d
                 zc = side * sigma * ck * ck / 2 * d / mk
-                I0 = d * np.diag([mu * rle**2 / 2 + sigma * ck**3 / 3, mu * rle**2 / 4 + sigma * ck**3 / 3, mu * rle**2 / 4]) \
-                    + mk * d * d / 12 * np.diag([0, 1, 1])
+                I0 = d * np.diag(
+                    [mu * rle**2 / 2 + sigma * ck**3 / 3, mu * rle**2 / 4 + sigma * ck**3 / 3, mu * rle**2 / 4]
+                ) + mk * d * d / 12 * np.diag([0, 1, 1])
                 cvec = np.array([0, 0, zc])
                 Icom = I0 - mk * (cvec @ cvec * np.eye(3) - np.outer(cvec, cvec))
                 m.appendBodyToJoint(parent, pin.Inertia(mk, np.array([d / 2, 0, zc]), Icom), pin.SE3.Identity())
@@ -120,8 +139,14 @@ class PinMoth:
 def test_rigid_slice_limit_matches_pinocchio(hawkmoth, shape, min_ratio):
     """Uniform chord: smooth integrands, both discretisations second order -> ratio ~4 per doubling of N.
     Elliptic chord: c ~ sqrt(X) at root and tip limits quadrature to order 1.5 -> ratio ~2.8."""
-    sc = hawkmoth.with_overrides({"initial.zero_momentum": False, "numerics.steps_per_period": 100, "environment.air_density": 0.0,
-                                  "wing.chord.shape": shape})
+    sc = hawkmoth.with_overrides(
+        {
+            "initial.zero_momentum": False,
+            "numerics.steps_per_period": 100,
+            "environment.air_density": 0.0,
+            "wing.chord.shape": shape,
+        }
+    )
     steps, dt = 100, 1.0 / (sc["kinematics.flap.frequency"] * 100)
     dpos, dtau = [], []
     for n in (8, 16, 32):

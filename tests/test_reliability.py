@@ -10,7 +10,6 @@ import pickle
 import shutil
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -31,9 +30,18 @@ ALPHA = ("kinematics.torsion.alpha1", {"min": 10.0, "max": 20.0, "count": 2})
 
 
 def spec(params=(PHASE, ALPHA), batch=2, **kw):
-    return ScanSpec.from_dict({"scene": "hawkmoth", "periods": 1, "sampling": "grid", "batch": batch,
-                               "metrics": ["mean_lift_N", "peak_flapping_torque_Nm"], "overrides": dict(OVR),
-                               "parameters": dict(params), **kw})
+    return ScanSpec.from_dict(
+        {
+            "scene": "hawkmoth",
+            "periods": 1,
+            "sampling": "grid",
+            "batch": batch,
+            "metrics": ["mean_lift_N", "peak_flapping_torque_Nm"],
+            "overrides": dict(OVR),
+            "parameters": dict(params),
+            **kw,
+        }
+    )
 
 
 @pytest.fixture(scope="module")
@@ -45,9 +53,16 @@ def reference(tmp_path_factory):
 
 def _by_design(ds):
     """{(phase, alpha1): (lift, torque, status)}: what each parameter point got, whatever the design order."""
-    return {(float(p), float(a)): (float(m), float(t), int(s)) for p, a, m, t, s in zip(
-        ds[PHASE[0]].values, ds[ALPHA[0]].values, ds["mean_lift_N"].values, ds["peak_flapping_torque_Nm"].values,
-        ds["status"].values)}
+    return {
+        (float(p), float(a)): (float(m), float(t), int(s))
+        for p, a, m, t, s in zip(
+            ds[PHASE[0]].values,
+            ds[ALPHA[0]].values,
+            ds["mean_lift_N"].values,
+            ds["peak_flapping_torque_Nm"].values,
+            ds["status"].values,
+        )
+    }
 
 
 def _equal(a, b):
@@ -171,11 +186,13 @@ def test_concurrent_cli_scans_on_one_new_store(reference, tmp_path):
     """Two `warpmoth scan` processes started together on the same new store: no traceback, each either finishes or
     exits 2 naming the lock, and the store equals the uninterrupted one."""
     spec_file = tmp_path / "spec.toml"
-    spec_file.write_text('scene = "hawkmoth"\nperiods = 1\nbatch = 2\nmetrics = ["mean_lift_N", '
-                         '"peak_flapping_torque_Nm"]\n[overrides]\n"thorax.mode" = "tethered"\n"numerics.nodes" = 8\n'
-                         '"numerics.steps_per_period" = 40\n[parameters]\n'
-                         '"kinematics.torsion.phase_deg" = { values = [60.0, 90.0, 120.0] }\n'
-                         '"kinematics.torsion.alpha1" = { min = 10.0, max = 20.0, count = 2 }\n')
+    spec_file.write_text(
+        'scene = "hawkmoth"\nperiods = 1\nbatch = 2\nmetrics = ["mean_lift_N", '
+        '"peak_flapping_torque_Nm"]\n[overrides]\n"thorax.mode" = "tethered"\n"numerics.nodes" = 8\n'
+        '"numerics.steps_per_period" = 40\n[parameters]\n'
+        '"kinematics.torsion.phase_deg" = { values = [60.0, 90.0, 120.0] }\n'
+        '"kinematics.torsion.alpha1" = { min = 10.0, max = 20.0, count = 2 }\n'
+    )
     store = tmp_path / "c.zarr"
     cmd = [sys.executable, "-m", "warpmoth.cli", "scan", str(spec_file), "--out", str(store), "--quiet"]
     procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=tmp_path) for _ in range(2)]
@@ -197,12 +214,15 @@ def test_duplicate_scene_key_is_refused(tmp_path):
         warpmoth.load_scene(p)
 
 
-@pytest.mark.parametrize("rng,needle", [
-    ({"values": [True, 0.5]}, "True is not a number"),
-    ({"values": [[0.1, 0.2], [0.3]]}, r"\[0.1, 0.2\] is not a number"),
-    ({"values": ["0.5"]}, "'0.5' is not a number"),
-    ({"min": False, "max": 0.9, "count": 2}, "min and max must be finite"),
-])
+@pytest.mark.parametrize(
+    "rng,needle",
+    [
+        ({"values": [True, 0.5]}, "True is not a number"),
+        ({"values": [[0.1, 0.2], [0.3]]}, r"\[0.1, 0.2\] is not a number"),
+        ({"values": ["0.5"]}, "'0.5' is not a number"),
+        ({"min": False, "max": 0.9, "count": 2}, "min and max must be finite"),
+    ],
+)
 def test_scan_values_must_be_flat_numbers(rng, needle):
     with pytest.raises(SceneError, match=needle):
         spec(params=(("wing.leading_edge.mass_fraction", rng),))
@@ -222,8 +242,10 @@ def test_initial_state_of_another_batch_or_precision_is_refused():
     with pytest.raises(SceneError, match="a State of batch 3, this simulator has batch 2"):
         sim.run(periods=0.1, initial=warpmoth.Simulator(sc, batch=3).initial_state())
     with pytest.raises(SceneError, match="another precision"):
-        sim.run(periods=0.1, initial=warpmoth.Simulator(sc.with_overrides({"numerics.precision": "float32"}),
-                                                        batch=2).initial_state())
+        sim.run(
+            periods=0.1,
+            initial=warpmoth.Simulator(sc.with_overrides({"numerics.precision": "float32"}), batch=2).initial_state(),
+        )
     with pytest.raises(SceneError, match="instance 0 has the quaternion \\[0.0, 0.0, 0.0, 0.0\\]"):
         sim.run(periods=0.1, initial=warpmoth.State(2, sim.device, sim.S))
 
@@ -262,8 +284,19 @@ def test_forged_or_truncated_checkpoint_is_refused(tmp_path):
 
 
 # ----------------------------------------------------------------------------------------------------------- B
-RUN = ["run", "hawkmoth", "--periods", "1", "--record-every", "5", "--quiet", "--set", "numerics.nodes=8",
-       "--set", "numerics.steps_per_period=40"]
+RUN = [
+    "run",
+    "hawkmoth",
+    "--periods",
+    "1",
+    "--record-every",
+    "5",
+    "--quiet",
+    "--set",
+    "numerics.nodes=8",
+    "--set",
+    "numerics.steps_per_period=40",
+]
 
 
 def test_checkpoint_survives_until_every_output_is_written(tmp_path, monkeypatch, capsys):
@@ -287,7 +320,9 @@ def test_checkpoint_survives_until_every_output_is_written(tmp_path, monkeypatch
     capsys.readouterr()
     stepped = []
     real_advance = warpmoth.Simulator.advance
-    monkeypatch.setattr(warpmoth.Simulator, "advance", lambda self, *a, **k: stepped.append(1) or real_advance(self, *a, **k))
+    monkeypatch.setattr(
+        warpmoth.Simulator, "advance", lambda self, *a, **k: stepped.append(1) or real_advance(self, *a, **k)
+    )
     assert main(RUN + ["--out", str(out)]) in (None, 0)
     assert "at step 40" in capsys.readouterr().out
     assert not stepped  # nothing simulated again
@@ -392,7 +427,7 @@ def test_store_naming_a_pickle_codec_is_refused_without_running_code(tmp_path, m
     """A crafted store whose metadata names the pickle codec (object dtype; chunk = a pickle that creates a file) is
     refused with a message before xarray/zarr decode anything, even with numcodecs' own pickle guard (>= 0.16.6)
     switched off.  (Old code, same setting: the v2 store's pickle ran when the store was opened.)"""
-    numcodecs = pytest.importorskip("numcodecs")
+    pytest.importorskip("numcodecs")
     import numcodecs.pickles
 
     monkeypatch.setattr(numcodecs.pickles, "ALLOW_UNSAFE_PICKLE_DECODE", True, raising=False)
@@ -404,19 +439,40 @@ def test_store_naming_a_pickle_codec_is_refused_without_running_code(tmp_path, m
     if fmt == 2:
         (store / ".zgroup").write_text('{"zarr_format": 2}')
         (store / ".zattrs").write_text(json.dumps(attrs))
-        (store / "mean_lift_N" / ".zarray").write_text(json.dumps(
-            {"zarr_format": 2, "shape": [1], "chunks": [1], "dtype": "|O", "compressor": None, "fill_value": None,
-             "order": "C", "filters": [{"id": "vlen-utf8"}, {"id": "pickle", "protocol": 5}],  # see hdmf-zarr#385
-             "dimension_separator": "."}))
+        (store / "mean_lift_N" / ".zarray").write_text(
+            json.dumps(
+                {
+                    "zarr_format": 2,
+                    "shape": [1],
+                    "chunks": [1],
+                    "dtype": "|O",
+                    "compressor": None,
+                    "fill_value": None,
+                    "order": "C",
+                    "filters": [{"id": "vlen-utf8"}, {"id": "pickle", "protocol": 5}],  # see hdmf-zarr#385
+                    "dimension_separator": ".",
+                }
+            )
+        )
         (store / "mean_lift_N" / ".zattrs").write_text('{"_ARRAY_DIMENSIONS": ["design"]}')
         (store / "mean_lift_N" / "0").write_bytes(blob)
     else:
         (store / "zarr.json").write_text(json.dumps({"zarr_format": 3, "node_type": "group", "attributes": attrs}))
-        (store / "mean_lift_N" / "zarr.json").write_text(json.dumps(
-            {"zarr_format": 3, "node_type": "array", "shape": [1], "data_type": "float64",
-             "chunk_grid": {"name": "regular", "configuration": {"chunk_shape": [1]}},
-             "chunk_key_encoding": {"name": "default"}, "fill_value": 0.0,
-             "codecs": [{"name": "numcodecs.pickle", "configuration": {}}], "dimension_names": ["design"]}))
+        (store / "mean_lift_N" / "zarr.json").write_text(
+            json.dumps(
+                {
+                    "zarr_format": 3,
+                    "node_type": "array",
+                    "shape": [1],
+                    "data_type": "float64",
+                    "chunk_grid": {"name": "regular", "configuration": {"chunk_shape": [1]}},
+                    "chunk_key_encoding": {"name": "default"},
+                    "fill_value": 0.0,
+                    "codecs": [{"name": "numcodecs.pickle", "configuration": {}}],
+                    "dimension_names": ["design"],
+                }
+            )
+        )
         (store / "mean_lift_N" / "c").mkdir()
         (store / "mean_lift_N" / "c" / "0").write_bytes(blob)
     for action in (lambda: ScanStore(store).open(), lambda: run_scan(spec(), store)):

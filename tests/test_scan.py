@@ -16,8 +16,12 @@ from warpmoth.scan import ScanInterrupted, ScanSpec, ScanStore, plot_scan, run_s
 xr = pytest.importorskip("xarray")
 pytest.importorskip("zarr")
 
-BASE = {"scene": "hawkmoth", "periods": 1, "sampling": "grid",
-        "overrides": {"thorax.mode": "tethered", "numerics.nodes": 8, "numerics.steps_per_period": 40}}
+BASE = {
+    "scene": "hawkmoth",
+    "periods": 1,
+    "sampling": "grid",
+    "overrides": {"thorax.mode": "tethered", "numerics.nodes": 8, "numerics.steps_per_period": 40},
+}
 
 
 def spec(**params):
@@ -25,8 +29,13 @@ def spec(**params):
     d.update({k: v for k, v in params.items() if k in ("batch", "periods", "sampling", "samples", "seed", "metrics")})
     if "overrides" in params:
         d["overrides"] = {**d["overrides"], **params["overrides"]}
-    d["parameters"] = params.get("parameters", {"kinematics.torsion.phase_deg": {"values": [60.0, 90.0, 120.0]},
-                                                "kinematics.torsion.alpha1": {"min": 10.0, "max": 20.0, "count": 2}})
+    d["parameters"] = params.get(
+        "parameters",
+        {
+            "kinematics.torsion.phase_deg": {"values": [60.0, 90.0, 120.0]},
+            "kinematics.torsion.alpha1": {"min": 10.0, "max": 20.0, "count": 2},
+        },
+    )
     return ScanSpec.from_dict(d)
 
 
@@ -44,12 +53,14 @@ def test_grid_entries_equal_individual_runs(tmp_path):
     sc = warpmoth.load_scene("hawkmoth", BASE["overrides"])
     for i in range(6):
         phi, a1 = float(ds["kinematics.torsion.phase_deg"][i]), float(ds["kinematics.torsion.alpha1"][i])
-        r = warpmoth.Simulator(sc.with_overrides({"kinematics.torsion.phase_deg": phi, "kinematics.torsion.alpha1": a1})
-                               ).run(periods=1, record_every=1)
+        r = warpmoth.Simulator(
+            sc.with_overrides({"kinematics.torsion.phase_deg": phi, "kinematics.torsion.alpha1": a1})
+        ).run(periods=1, record_every=1)
         np.testing.assert_allclose(float(ds["mean_lift_N"][i]), r.period_mean(r.lift)[0], rtol=1e-12)
         np.testing.assert_allclose(float(ds["peak_flapping_torque_Nm"][i]), np.abs(r.joint_torque).max(), rtol=1e-12)
-        np.testing.assert_allclose(float(ds["peak_torsion_torque_Nm"][i]),
-                                   np.abs(r.peak_internal_torque[0, 0]), rtol=1e-12)
+        np.testing.assert_allclose(
+            float(ds["peak_torsion_torque_Nm"][i]), np.abs(r.peak_internal_torque[0, 0]), rtol=1e-12
+        )
     assert sorted(set(ds["kinematics.torsion.alpha1"].values)) == [10.0, 20.0]
     png = plot_scan(tmp_path / "s.zarr", "mean_lift_N", tmp_path / "p.png")
     assert png.stat().st_size > 5000
@@ -68,9 +79,11 @@ def test_resume_after_interruption_gives_the_same_store(tmp_path):
 
 def test_sigkill_mid_run_then_rerun(tmp_path):
     spec_file = tmp_path / "spec.toml"
-    spec_file.write_text('scene = "hawkmoth"\nperiods = 1\nbatch = 1\n[overrides]\n"thorax.mode" = "tethered"\n'
-                         '"numerics.nodes" = 8\n"numerics.steps_per_period" = 40\n[parameters]\n'
-                         '"kinematics.torsion.phase_deg" = { min = 0.0, max = 180.0, count = 40 }\n')
+    spec_file.write_text(
+        'scene = "hawkmoth"\nperiods = 1\nbatch = 1\n[overrides]\n"thorax.mode" = "tethered"\n'
+        '"numerics.nodes" = 8\n"numerics.steps_per_period" = 40\n[parameters]\n'
+        '"kinematics.torsion.phase_deg" = { min = 0.0, max = 180.0, count = 40 }\n'
+    )
     store = tmp_path / "k.zarr"
     cmd = [sys.executable, "-m", "warpmoth.cli", "scan", str(spec_file), "--out", str(store), "--quiet"]
     # run from tmp_path: the repository root on sys.path would shadow the installed package
@@ -101,20 +114,27 @@ def test_nan_and_diverging_designs_are_flagged(tmp_path):
     st = ds["status"].values
     assert st[0] == 0 and st[1] == -1 and st[2] > 0
     assert np.isnan(ds["mean_lift_N"].values[1:]).all()
-    solo = run_scan(spec(overrides=free, parameters={"environment.air_density": {"values": [1.2]}}), tmp_path / "g.zarr")
-    np.testing.assert_allclose(ds["mean_lift_N"].values[0], solo["mean_lift_N"].values[0], rtol=1e-13)  # numpy sum order
+    solo = run_scan(
+        spec(overrides=free, parameters={"environment.air_density": {"values": [1.2]}}), tmp_path / "g.zarr"
+    )
+    np.testing.assert_allclose(
+        ds["mean_lift_N"].values[0], solo["mean_lift_N"].values[0], rtol=1e-13
+    )  # numpy sum order
 
 
-@pytest.mark.parametrize("params,needle", [
-    ({"wing.spam": {"values": [1.0]}}, "unknown scene key 'wing.spam'"),
-    ({"numerics.nodes": {"values": [8]}}, "not a per-instance scalar scene key"),
-    ({"wing.span": {"min": 0.05, "max": 0.05, "count": 3}}, "empty range"),
-    ({"wing.span": {"min": 0.05, "max": 0.06, "count": 0}}, "count >= 1"),
-    ({"wing.span": {"values": []}}, "non-empty list"),
-    ({"wing.span": {"min": 0.06, "max": 0.05, "count": 2}}, "min <= max"),
-    ({"wing.span": {"min": 0.05, "max": 0.06, "step": 2}}, "unknown field"),
-    ({}, "non-empty table"),
-])
+@pytest.mark.parametrize(
+    "params,needle",
+    [
+        ({"wing.spam": {"values": [1.0]}}, "unknown scene key 'wing.spam'"),
+        ({"numerics.nodes": {"values": [8]}}, "not a per-instance scalar scene key"),
+        ({"wing.span": {"min": 0.05, "max": 0.05, "count": 3}}, "empty range"),
+        ({"wing.span": {"min": 0.05, "max": 0.06, "count": 0}}, "count >= 1"),
+        ({"wing.span": {"values": []}}, "non-empty list"),
+        ({"wing.span": {"min": 0.06, "max": 0.05, "count": 2}}, "min <= max"),
+        ({"wing.span": {"min": 0.05, "max": 0.06, "step": 2}}, "unknown field"),
+        ({}, "non-empty table"),
+    ],
+)
 def test_bad_specs_are_named(params, needle):
     with pytest.raises(warpmoth.SceneError, match=needle):
         spec(parameters=params)
@@ -134,23 +154,33 @@ def test_spec_level_errors(tmp_path):
 
 
 def test_lhs_and_random_sampling():
-    s = ScanSpec.from_dict({**BASE, "sampling": "lhs", "samples": 10, "seed": 3,
-                            "parameters": {"wing.span": {"min": 0.04, "max": 0.06}, "thorax.mass": {"min": 1e-3, "max": 2e-3}}})
+    s = ScanSpec.from_dict(
+        {
+            **BASE,
+            "sampling": "lhs",
+            "samples": 10,
+            "seed": 3,
+            "parameters": {"wing.span": {"min": 0.04, "max": 0.06}, "thorax.mass": {"min": 1e-3, "max": 2e-3}},
+        }
+    )
     names, v = s.designs()
     assert v.shape == (10, 2)
     for j, (lo, hi) in enumerate(((0.04, 0.06), (1e-3, 2e-3))):
         strata = np.floor((v[:, j] - lo) / (hi - lo) * 10).astype(int)
         assert sorted(strata) == list(range(10))  # one sample per stratum
-    r = ScanSpec.from_dict({**BASE, "sampling": "random", "samples": 7, "seed": 3,
-                            "parameters": {"wing.span": {"min": 0.04, "max": 0.06}}}).designs()[1]
+    r = ScanSpec.from_dict(
+        {**BASE, "sampling": "random", "samples": 7, "seed": 3, "parameters": {"wing.span": {"min": 0.04, "max": 0.06}}}
+    ).designs()[1]
     assert r.shape == (7, 1) and (r >= 0.04).all() and (r <= 0.06).all()
 
 
 def test_dask_local_cluster_equals_local_run(tmp_path):
     distributed = pytest.importorskip("distributed")
     local = run_scan(spec(batch=2), tmp_path / "local.zarr")
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
-            distributed.Client(cluster) as client:
+    with (
+        distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster,
+        distributed.Client(cluster) as client,
+    ):
         dist = run_scan(spec(batch=2), tmp_path / "dask.zarr", client=client)
         workers = client.run(os.getpid)
         from warpmoth.scan import worker_device

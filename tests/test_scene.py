@@ -27,22 +27,25 @@ def test_builtin_scene_matches_paper_section_VII(hawkmoth):
     np.testing.assert_allclose(sim.model.total_mass, 1.8e-3)
 
 
-@pytest.mark.parametrize("key,value,needle", [
-    ("wing.spam", 1.0, "unknown scene key 'wing.spam'"),
-    ("wing.span", -0.01, "'wing.span' = -0.01: must be a number > 0"),
-    ("wing.span", float("nan"), "'wing.span' = nan"),
-    ("thorax.mass", 0.0, "'thorax.mass' = 0.0: must be a number > 0"),
-    ("thorax.mass", "heavy", "'thorax.mass' = 'heavy'"),
-    ("numerics.nodes", 1, "'numerics.nodes' = 1: must be an integer in [2, 4096]"),
-    ("numerics.nodes", 3.5, "'numerics.nodes' = 3.5"),
-    ("numerics.precision", "float16", "one of 'float64', 'float32'"),
-    ("thorax.semi_axes", [0.02, -0.005, 0.005], "3 numbers > 0"),
-    ("environment.gravity", [0, 0], "3 finite numbers"),
-    ("kinematics.flap.amplitude_deg", 270.0, "[-180, 180]"),
-    ("kinematics.flap.frequency", float("inf"), "'kinematics.flap.frequency' = inf"),
-    ("wing.leading_edge.mass_fraction", 1.5, "[0, 1]"),
-    ("initial.zero_momentum", 1, "true or false"),
-])
+@pytest.mark.parametrize(
+    "key,value,needle",
+    [
+        ("wing.spam", 1.0, "unknown scene key 'wing.spam'"),
+        ("wing.span", -0.01, "'wing.span' = -0.01: must be a number > 0"),
+        ("wing.span", float("nan"), "'wing.span' = nan"),
+        ("thorax.mass", 0.0, "'thorax.mass' = 0.0: must be a number > 0"),
+        ("thorax.mass", "heavy", "'thorax.mass' = 'heavy'"),
+        ("numerics.nodes", 1, "'numerics.nodes' = 1: must be an integer in [2, 4096]"),
+        ("numerics.nodes", 3.5, "'numerics.nodes' = 3.5"),
+        ("numerics.precision", "float16", "one of 'float64', 'float32'"),
+        ("thorax.semi_axes", [0.02, -0.005, 0.005], "3 numbers > 0"),
+        ("environment.gravity", [0, 0], "3 finite numbers"),
+        ("kinematics.flap.amplitude_deg", 270.0, "[-180, 180]"),
+        ("kinematics.flap.frequency", float("inf"), "'kinematics.flap.frequency' = inf"),
+        ("wing.leading_edge.mass_fraction", 1.5, "[0, 1]"),
+        ("initial.zero_momentum", 1, "true or false"),
+    ],
+)
 def test_bad_values_are_named(hawkmoth, key, value, needle):
     with pytest.raises(SceneError) as e:
         hawkmoth.with_overrides({key: value})
@@ -87,9 +90,16 @@ def test_per_instance_arrays_validated(hawkmoth):
 
 
 @settings(max_examples=200, deadline=None)
-@given(key=st.sampled_from(sorted(SCHEMA)),
-       value=st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10, 10**6), st.text(max_size=5),
-                       st.booleans(), st.lists(st.floats(allow_nan=True), max_size=4)))
+@given(
+    key=st.sampled_from(sorted(SCHEMA)),
+    value=st.one_of(
+        st.floats(allow_nan=True, allow_infinity=True),
+        st.integers(-10, 10**6),
+        st.text(max_size=5),
+        st.booleans(),
+        st.lists(st.floats(allow_nan=True), max_size=4),
+    ),
+)
 def test_fuzzed_values_are_accepted_valid_or_refused_by_name(key, value):
     try:
         v = coerce_value(key, value)
@@ -110,8 +120,21 @@ def test_cli_scene_show_and_run(tmp_path, capsys):
     assert main(["scene", "show", "--set", "wing.span=-1"]) == 2
     assert "'wing.span' = -1" in capsys.readouterr().err
     outdir = tmp_path / "run"
-    assert main(["run", "hawkmoth", "--periods", "1", "--out", str(outdir), "--quiet", "--record-every", "10",
-                 "--set", "numerics.nodes=12"]) in (None, 0)
+    assert main(
+        [
+            "run",
+            "hawkmoth",
+            "--periods",
+            "1",
+            "--out",
+            str(outdir),
+            "--quiet",
+            "--record-every",
+            "10",
+            "--set",
+            "numerics.nodes=12",
+        ]
+    ) in (None, 0)
     summary = json.loads((outdir / "summary.json").read_text())
     assert summary["nodes"] == 12 and summary["status"] == ["ok"] and summary["records"] == 21
     traj = np.load(outdir / "trajectory.npz")

@@ -12,12 +12,23 @@ sp = spatial(S)
 
 
 @wp.kernel
-def _eval(R: wp.array(dtype=wp.mat33d), p: wp.array(dtype=wp.vec3d), x: wp.array(dtype=sp.vec6),
-          F: wp.array(dtype=sp.vec6), q: wp.array(dtype=wp.vec4d),
-          to_parent: wp.array(dtype=sp.vec6), to_child: wp.array(dtype=sp.vec6), w_child: wp.array(dtype=sp.vec6),
-          w_parent: wp.array(dtype=sp.vec6), adx: wp.array(dtype=sp.vec6), coadF: wp.array(dtype=sp.vec6),
-          Amat: wp.array(dtype=sp.mat66), qR: wp.array(dtype=wp.mat33d), Msym: wp.array(dtype=sp.mat66),
-          cong: wp.array(dtype=sp.mat66)):
+def _eval(
+    R: wp.array(dtype=wp.mat33d),
+    p: wp.array(dtype=wp.vec3d),
+    x: wp.array(dtype=sp.vec6),
+    F: wp.array(dtype=sp.vec6),
+    q: wp.array(dtype=wp.vec4d),
+    to_parent: wp.array(dtype=sp.vec6),
+    to_child: wp.array(dtype=sp.vec6),
+    w_child: wp.array(dtype=sp.vec6),
+    w_parent: wp.array(dtype=sp.vec6),
+    adx: wp.array(dtype=sp.vec6),
+    coadF: wp.array(dtype=sp.vec6),
+    Amat: wp.array(dtype=sp.mat66),
+    qR: wp.array(dtype=wp.mat33d),
+    Msym: wp.array(dtype=sp.mat66),
+    cong: wp.array(dtype=sp.mat66),
+):
     i = wp.tid()
     to_parent[i] = sp.twist_to_parent(R[i], p[i], x[i])
     to_child[i] = sp.twist_to_child(R[i], p[i], x[i])
@@ -69,9 +80,18 @@ def _run(n=16, seed=0):
     Msym = X @ X.transpose(0, 2, 1)
     outs = [wp.zeros(n, dtype=sp.vec6) for _ in range(6)] + [wp.zeros(n, dtype=sp.mat66), wp.zeros(n, dtype=wp.mat33d)]
     cong = wp.zeros(n, dtype=sp.mat66)
-    wp.launch(_eval, n, inputs=[wp.array(R, dtype=wp.mat33d), wp.array(p, dtype=wp.vec3d), wp.array(x, dtype=sp.vec6),
-                                wp.array(F, dtype=sp.vec6), wp.array(q, dtype=wp.vec4d)],
-              outputs=outs + [wp.array(Msym, dtype=sp.mat66), cong])
+    wp.launch(
+        _eval,
+        n,
+        inputs=[
+            wp.array(R, dtype=wp.mat33d),
+            wp.array(p, dtype=wp.vec3d),
+            wp.array(x, dtype=sp.vec6),
+            wp.array(F, dtype=sp.vec6),
+            wp.array(q, dtype=wp.vec4d),
+        ],
+        outputs=outs + [wp.array(Msym, dtype=sp.mat66), cong],
+    )
     _run.cong = (Msym, cong.numpy())
     return (R, p, x, F, q), [o.numpy() for o in outs]
 

@@ -14,8 +14,9 @@ from warpmoth.usd import export_usd, preview, validate_stage  # noqa: E402
 
 @pytest.fixture(scope="module")
 def stage_and_result(tmp_path_factory, hawkmoth):
-    sc = hawkmoth.with_overrides({"wing.chord.shape": "uniform", "numerics.nodes": 12,
-                                  "kinematics.torsion.alpha1": 25.0})
+    sc = hawkmoth.with_overrides(
+        {"wing.chord.shape": "uniform", "numerics.nodes": 12, "kinematics.torsion.alpha1": 25.0}
+    )
     sim = warpmoth.Simulator(sc, batch=5, params={"kinematics.flap.amplitude_deg": np.linspace(40, 70, 5)})
     res = sim.run(periods=1, record_every=8, record_nodes=[1, 3])
     path = tmp_path_factory.mktemp("usd") / "moth.usda"
@@ -59,7 +60,9 @@ def test_geometry_equals_simulation(stage_and_result):
                 # tip section orientation: chord direction = side * a axis of the simulated tip frame
                 chord = pts[-1, -1] - pts[-1, 0]
                 side = -1.0 if w == 0 else 1.0
-                np.testing.assert_allclose(chord / np.linalg.norm(chord), side * res.node_R[t, k, w, -1][:, 2], atol=1e-5)
+                np.testing.assert_allclose(
+                    chord / np.linalg.norm(chord), side * res.node_R[t, k, w, -1][:, 2], atol=1e-5
+                )
         # reaction arrow starts at the wing root and points along the simulated F_j force
         for w, name in enumerate(("RightReaction", "LeftReaction")):
             ar = np.array(UsdGeom.BasisCurves(stage.GetPrimAtPath(f"/World/Moth_{b}/{name}")).GetPointsAttr().Get(code))
@@ -84,8 +87,26 @@ def test_validators_pass_and_preview(stage_and_result, tmp_path):
 
 def test_cli_usd_and_errors(tmp_path, hawkmoth):
     usd = tmp_path / "a.usdc"
-    assert main(["run", "--periods", "0.5", "--batch", "3", "--usd", str(usd), "--usd-instances", "0,2", "--fps", "1000",
-                 "--out", str(tmp_path / "o"), "--quiet", "--set", "numerics.nodes=8"]) in (None, 0)
+    assert main(
+        [
+            "run",
+            "--periods",
+            "0.5",
+            "--batch",
+            "3",
+            "--usd",
+            str(usd),
+            "--usd-instances",
+            "0,2",
+            "--fps",
+            "1000",
+            "--out",
+            str(tmp_path / "o"),
+            "--quiet",
+            "--set",
+            "numerics.nodes=8",
+        ]
+    ) in (None, 0)
     st = Usd.Stage.Open(str(usd))
     assert st.GetTimeCodesPerSecond() == 1000.0 and st.GetPrimAtPath("/World/Moth_2")
     assert main(["run", "--batch", "2", "--usd", str(tmp_path / "b.usda"), "--usd-instances", "0,5", "--quiet"]) == 2

@@ -36,7 +36,7 @@ def _source_tree_subpackages():
 _source_tree_subpackages()
 
 from importlib.metadata import PackageNotFoundError as _NotFound  # noqa: E402
-from importlib.metadata import version as _version
+from importlib.metadata import version as _version  # noqa: E402
 
 from . import errors  # noqa: E402
 from .errors import CheckpointError, DeviceError, ScanSpecError, SceneError, WarpmothError  # noqa: E402
@@ -50,6 +50,23 @@ try:
     __version__ = _version("warpmoth")  # one source: pyproject.toml
 except _NotFound:  # a source checkout that was never installed
     __version__ = "0+unknown"
-__all__ = ["CheckpointError", "DeviceError", "Model", "Observation", "Result", "SCHEMA", "ScanSpecError", "Scene",
-           "SceneError", "Simulator", "State", "WarpmothError", "builtin_scenes", "errors", "export_usd", "load_scene",
-           "parse_override", "per_instance_keys"]
+__all__ = [
+    "CheckpointError",
+    "DeviceError",
+    "Model",
+    "Observation",
+    "Result",
+    "SCHEMA",
+    "ScanSpecError",
+    "Scene",
+    "SceneError",
+    "Simulator",
+    "State",
+    "WarpmothError",
+    "builtin_scenes",
+    "errors",
+    "export_usd",
+    "load_scene",
+    "parse_override",
+    "per_instance_keys",
+]

@@ -24,8 +24,9 @@ from .scene import SceneError
 def check_not_symlink(path: Path, what: str = "output file") -> Path:
     path = Path(path)
     if path.is_symlink():
-        raise SceneError(f"{what} '{path}' is a symbolic link: refusing to write through it (remove the link or "
-                         "choose another path)")
+        raise SceneError(
+            f"{what} '{path}' is a symbolic link: refusing to write through it (remove the link or choose another path)"
+        )
     return path
 
 

@@ -59,12 +59,16 @@ class RunCheckpoint:
             meta = json.loads(self.meta_path.read_text())
             assert meta["format"] == FORMAT and isinstance(meta["chunks"], list)
         except Exception:
-            raise CheckpointError(f"checkpoint '{self.path}': its index meta.json is damaged or not a warpmoth "
-                                  "checkpoint", corrupt=True) from None
+            raise CheckpointError(
+                f"checkpoint '{self.path}': its index meta.json is damaged or not a warpmoth checkpoint", corrupt=True
+            ) from None
         if meta["key"] != self.key:
-            raise CheckpointError(f"checkpoint '{self.path}' belongs to a different run (scene, batch, parameters, "
-                                  "periods or recording differ): remove it (CLI: --restart) or use another output "
-                                  "folder", corrupt=False)
+            raise CheckpointError(
+                f"checkpoint '{self.path}' belongs to a different run (scene, batch, parameters, "
+                "periods or recording differ): remove it (CLI: --restart) or use another output "
+                "folder",
+                corrupt=False,
+            )
         out = []
         for c in meta["chunks"]:
             f = self.path / c["file"]
@@ -73,8 +77,11 @@ class RunCheckpoint:
             except OSError:
                 raise CheckpointError(f"checkpoint '{self.path}': chunk {c['file']} is missing", corrupt=True) from None
             if hashlib.sha256(data).hexdigest() != c["sha256"]:
-                raise CheckpointError(f"checkpoint '{self.path}': chunk {c['file']} does not match its checksum "
-                                      "(damaged or changed after writing)", corrupt=True)
+                raise CheckpointError(
+                    f"checkpoint '{self.path}': chunk {c['file']} does not match its checksum "
+                    "(damaged or changed after writing)",
+                    corrupt=True,
+                )
             import io
 
             with np.load(io.BytesIO(data), allow_pickle=False) as d:

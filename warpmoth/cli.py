@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import sys
 import time
@@ -44,21 +43,48 @@ if click is not None:
     @click.option("--periods", default=5.0, show_default=True, help="flapping periods to simulate")
     @click.option("--batch", default=1, show_default=True, help="instances simulated at once")
     @click.option("--device", default="cpu", show_default=True, help="cpu, cuda or cuda:N")
-    @click.option("--out", "out", default="out", show_default=True, type=click.Path(file_okay=False), help="output folder")
+    @click.option(
+        "--out", "out", default="out", show_default=True, type=click.Path(file_okay=False), help="output folder"
+    )
     @click.option("--record-every", default=1, show_default=True, help="record every k-th step")
     @click.option("--snapshots", default=0, show_default=True, help="number of internal-wrench (Lambda) snapshots")
     @click.option("--set", "sets", multiple=True, metavar="KEY=VALUE", help="override a scene value (repeatable)")
-    @click.option("--usd", "usd", default=None, type=click.Path(dir_okay=False), help="also write a USD stage (.usd/.usda/.usdc)")
-    @click.option("--usd-instances", default="4", show_default=True,
-                  help="instances in the stage: a count K (the first K) or a comma list of indices")
+    @click.option(
+        "--usd", "usd", default=None, type=click.Path(dir_okay=False), help="also write a USD stage (.usd/.usda/.usdc)"
+    )
+    @click.option(
+        "--usd-instances",
+        default="4",
+        show_default=True,
+        help="instances in the stage: a count K (the first K) or a comma list of indices",
+    )
     @click.option("--fps", default=0.0, show_default=True, help="USD frame rate (0: one frame per recorded step)")
-    @click.option("--tethered/--no-tethered", default=True, show_default=True,
-                  help="for a free-flight scene, also run it tethered and report the tethered lift")
-    @click.option("--restart", is_flag=True, help="discard the checkpoints in OUT (of an earlier, interrupted run) "
-                                                  "and start over")
+    @click.option(
+        "--tethered/--no-tethered",
+        default=True,
+        show_default=True,
+        help="for a free-flight scene, also run it tethered and report the tethered lift",
+    )
+    @click.option(
+        "--restart", is_flag=True, help="discard the checkpoints in OUT (of an earlier, interrupted run) and start over"
+    )
     @click.option("--quiet", is_flag=True, help="no progress bar")
-    def run(scene_name, periods, batch, device, out, record_every, snapshots, sets, usd, usd_instances, fps, tethered,
-            restart, quiet):
+    def run(
+        scene_name,
+        periods,
+        batch,
+        device,
+        out,
+        record_every,
+        snapshots,
+        sets,
+        usd,
+        usd_instances,
+        fps,
+        tethered,
+        restart,
+        quiet,
+    ):
         """Simulate SCENE and write OUT/summary.json and OUT/trajectory.npz (and a USD stage with --usd).
 
         The run is checkpointed in OUT/checkpoint/ (and OUT/checkpoint_tethered/ for the tethered twin); the
@@ -100,20 +126,37 @@ if click is not None:
         tres = _run_resumable(tsim, ck_t, **kw) if twin else None
         # outputs: each written atomically; results first, the USD stage last; the checkpoints go only at the end
         res.save_npz(traj_path)
-        summary = {"scene": sc.name, "source": sc.source, "device": device, "batch": batch, "periods": periods,
-                   "precision": sc["numerics.precision"], "nodes": sc["numerics.nodes"],
-                   "steps_per_period": sc["numerics.steps_per_period"], **res.summary(),
-                   "units": {"time": "s", "length": "m", "torque": "N m", "momentum": "kg m/s, kg m^2/s", "mass": "kg",
-                             "force": "N", "power": "W"},
-                   "notes": "means over whole flapping periods after the first; lift = vertical (world z) aerodynamic "
-                            "force of both wings; aerodynamic power = power given to the air; mechanical power = "
-                            "flapping joints + strain field + root pitch; null = not defined (e.g. lift_to_weight "
-                            "without gravity)"}
+        summary = {
+            "scene": sc.name,
+            "source": sc.source,
+            "device": device,
+            "batch": batch,
+            "periods": periods,
+            "precision": sc["numerics.precision"],
+            "nodes": sc["numerics.nodes"],
+            "steps_per_period": sc["numerics.steps_per_period"],
+            **res.summary(),
+            "units": {
+                "time": "s",
+                "length": "m",
+                "torque": "N m",
+                "momentum": "kg m/s, kg m^2/s",
+                "mass": "kg",
+                "force": "N",
+                "power": "W",
+            },
+            "notes": "means over whole flapping periods after the first; lift = vertical (world z) aerodynamic "
+            "force of both wings; aerodynamic power = power given to the air; mechanical power = "
+            "flapping joints + strain field + root pitch; null = not defined (e.g. lift_to_weight "
+            "without gravity)",
+        }
         if tres is not None:
             summary["tethered"] = tres.aero_summary()
         atomic_write_text(summary_path, dumps_strict(summary, indent=2) + "\n")
-        click.echo(f"wrote {summary_path} and {traj_path} "
-                   f"({res.time.shape[0]} records x {batch} instances, {res.wall_time:.2f} s)")
+        click.echo(
+            f"wrote {summary_path} and {traj_path} "
+            f"({res.time.shape[0]} records x {batch} instances, {res.wall_time:.2f} s)"
+        )
         if usd:
             _export_usd_atomic(res, Path(usd), fps or None)
             click.echo(f"wrote {usd} ({len(nodes)} instances, {res.time.shape[0]} frames)")
@@ -227,18 +270,27 @@ if click is not None:
     @cli.command()
     @click.argument("spec_file", required=False, type=click.Path(dir_okay=False))
     @click.option("--out", "out", default=None, type=click.Path(), help="Zarr store (created, or resumed)")
-    @click.option("--verify", "verify", default=None, type=click.Path(),
-                  help="check every design of the store VERIFY against its checksum and the coordinates against the "
-                       "spec (SPEC_FILE, or the one stored in it), report, and repair: recompute what fails (and "
-                       "finish the scan)")
-    @click.option("--check-only", is_flag=True, help="with --verify: report only, change nothing (exit code 1 if "
-                                                     "anything fails)")
+    @click.option(
+        "--verify",
+        "verify",
+        default=None,
+        type=click.Path(),
+        help="check every design of the store VERIFY against its checksum and the coordinates against the "
+        "spec (SPEC_FILE, or the one stored in it), report, and repair: recompute what fails (and "
+        "finish the scan)",
+    )
+    @click.option(
+        "--check-only", is_flag=True, help="with --verify: report only, change nothing (exit code 1 if anything fails)"
+    )
     @click.option("--batch", default=None, type=int, help="instances per batch (default: the spec's, or automatic)")
     @click.option("--device", default=None, help="cpu, cuda or cuda:N (default: the spec's)")
     @click.option("--scheduler", default=None, help="address of a dask.distributed scheduler (default: in-process)")
-    @click.option("--devices", default=None,
-                  help="comma list, one Dask worker per device pinned to it, e.g. cuda:0,cuda:1 (a local cluster "
-                       "unless --scheduler is given)")
+    @click.option(
+        "--devices",
+        default=None,
+        help="comma list, one Dask worker per device pinned to it, e.g. cuda:0,cuda:1 (a local cluster "
+        "unless --scheduler is given)",
+    )
     @click.option("--quiet", is_flag=True, help="no progress bar")
     def scan(spec_file, out, verify, check_only, batch, device, scheduler, devices, quiet):
         """Run (or resume) the design scan SPEC_FILE into the Zarr store OUT; or check and repair a store (--verify).
@@ -268,9 +320,15 @@ if click is not None:
                 rep = st.verify(spec, names, values, repair=False)
             msg = format_report(out, rep)
             n_done = int(rep["good"].sum())
-            click.echo((msg.replace("recomputed", "not repaired").replace("rewritten", "not repaired") if msg
-                        else f"verified {out}: no damage found") + f" ({n_done} of {rep['n_designs']} designs done and "
-                       "intact)")
+            click.echo(
+                (
+                    msg.replace("recomputed", "not repaired").replace("rewritten", "not repaired")
+                    if msg
+                    else f"verified {out}: no damage found"
+                )
+                + f" ({n_done} of {rep['n_designs']} designs done and "
+                "intact)"
+            )
             return 1 if msg else 0
         client = None
         if scheduler:
@@ -280,8 +338,16 @@ if click is not None:
         t0 = time.perf_counter()
         devs = [d.strip() for d in devices.split(",") if d.strip()] if devices else None
         reports = []
-        ds = run_scan(spec, out, batch=batch, device=device, client=client, progress=not quiet, devices=devs,
-                      on_verify=reports.append)
+        ds = run_scan(
+            spec,
+            out,
+            batch=batch,
+            device=device,
+            client=client,
+            progress=not quiet,
+            devices=devs,
+            on_verify=reports.append,
+        )
         msg = format_report(out, reports[0]) if reports else None
         if verify is not None:
             click.echo(msg or f"verified {out}: no damage found")

@@ -36,5 +36,6 @@ def require(module: str, extra: str):
     try:
         return importlib.import_module(module)
     except ImportError as e:
-        raise ImportError(f"warpmoth: this needs the optional dependency '{module.split('.')[0]}': "
-                          f"pip install \"warpmoth[{extra}]\"") from e
+        raise ImportError(
+            f"warpmoth: this needs the optional dependency '{module.split('.')[0]}': pip install \"warpmoth[{extra}]\""
+        ) from e

@@ -41,7 +41,11 @@ def make_figures(scene: Scene, out, periods: float = 5, device: str = "cpu") -> 
     fig, ax = plt.subplots(figsize=(6.4, 4))
     for k, name in enumerate("xyz"):
         ax.plot(t, free.position[:, 0, k] * 1e3, label=name)
-    ax.set_xlabel("time (ms)"), ax.set_ylabel("thorax position (mm)"), ax.set_title("Fig. 5: thorax position, free flight")
+    (
+        ax.set_xlabel("time (ms)"),
+        ax.set_ylabel("thorax position (mm)"),
+        ax.set_title("Fig. 5: thorax position, free flight"),
+    )
     ax.legend(), ax.grid(alpha=0.3)
     paths["fig5"] = _save(fig, out / "fig5_thorax_position.png", plt)
 

@@ -21,8 +21,12 @@ from .scene import MAX_HARMONICS, SCHEMA, Scene, SceneError
 _PROFILE = {"none": Profile.NONE, "exp_saturating": Profile.EXP_SATURATING, "uniform": Profile.UNIFORM}
 _CHORD = {"uniform": ChordShape.UNIFORM, "elliptic": ChordShape.ELLIPTIC}
 _MODE = {"free": Mode.FREE, "tethered": Mode.TETHERED, "prescribed": Mode.PRESCRIBED}
-_COEF = {"dickinson1999": Coefficients.DICKINSON, "sinusoidal": Coefficients.SINUSOIDAL, "wang2004": Coefficients.WANG,
-         "thin_airfoil": Coefficients.THIN_AIRFOIL}
+_COEF = {
+    "dickinson1999": Coefficients.DICKINSON,
+    "sinusoidal": Coefficients.SINUSOIDAL,
+    "wang2004": Coefficients.WANG,
+    "thin_airfoil": Coefficients.THIN_AIRFOIL,
+}
 STRAINS = ("kinematics.torsion", "kinematics.bending_y", "kinematics.bending_z")
 STRAIN_FIELDS = ("torsion", "bend_y", "bend_z")  # their names in the device model
 
@@ -51,15 +55,18 @@ def _check_array(key: str, arr: np.ndarray, batch: int) -> np.ndarray:
         coerce_value(key, None)  # raises the unknown-key message
     s = SCHEMA[key]
     if not s.per_instance:
-        raise SceneError(f"scene key '{key}' is not per-instance (it is the same for the whole batch); "
-                         f"per-instance keys: {', '.join(per_instance_keys())}")
+        raise SceneError(
+            f"scene key '{key}' is not per-instance (it is the same for the whole batch); "
+            f"per-instance keys: {', '.join(per_instance_keys())}"
+        )
     if _has_bool(arr):
         raise SceneError(f"per-instance values for '{key}': booleans are not numbers: must be {s.rule}")
     try:
         a = np.asarray(arr, dtype=np.float64)
     except (TypeError, ValueError):
-        raise SceneError(f"per-instance values for '{key}': not an array of numbers (batch {batch}): must be "
-                         f"{s.rule}") from None
+        raise SceneError(
+            f"per-instance values for '{key}': not an array of numbers (batch {batch}): must be {s.rule}"
+        ) from None
     if s.kind == "float":
         want = (batch,)
     elif s.kind == "vec3":
@@ -69,8 +76,10 @@ def _check_array(key: str, arr: np.ndarray, batch: int) -> np.ndarray:
     else:  # list
         want = (batch, a.shape[1] if a.ndim == 2 else -1)
     if a.shape != want or (s.kind == "list" and (a.ndim != 2 or a.shape[1] > s.max_len)):
-        raise SceneError(f"per-instance values for '{key}': shape {a.shape}, expected {want} "
-                         f"(batch {batch}{'' if s.kind != 'list' else f', at most {s.max_len} entries'})")
+        raise SceneError(
+            f"per-instance values for '{key}': shape {a.shape}, expected {want} "
+            f"(batch {batch}{'' if s.kind != 'list' else f', at most {s.max_len} entries'})"
+        )
     bad = ~np.isfinite(a)
     if bad.any():
         idx = int(np.argwhere(bad.reshape(batch, -1).any(axis=1))[0, 0])
@@ -81,8 +90,10 @@ def _check_array(key: str, arr: np.ndarray, batch: int) -> np.ndarray:
         ok = np.array([s.check(list(u) if s.kind == "vec3" else float(u[0])) for u in uniq])
         if not ok.all():
             idx = int(np.argmax(~ok[inv.reshape(-1)]))
-            raise SceneError(f"per-instance values for '{key}': instance {idx} has {a[idx].tolist()}: must be {s.rule}"
-                             + (f" ({s.unit})" if s.unit else ""))
+            raise SceneError(
+                f"per-instance values for '{key}': instance {idx} has {a[idx].tolist()}: must be {s.rule}"
+                + (f" ({s.unit})" if s.unit else "")
+            )
     return a
 
 
@@ -131,8 +142,11 @@ class Model:
         self.mode = _MODE[scene["thorax.mode"]]
         self.coefficients = _COEF[scene["aerodynamics.coefficients"]]
         terms = AeroTerms(0)
-        for flag, key in ((AeroTerms.STATIONARY, "stationary"), (AeroTerms.ROTATIONAL, "rotational"),
-                          (AeroTerms.ADDED_MASS, "added_mass")):
+        for flag, key in (
+            (AeroTerms.STATIONARY, "stationary"),
+            (AeroTerms.ROTATIONAL, "rotational"),
+            (AeroTerms.ADDED_MASS, "added_mass"),
+        ):
             if scene[f"aerodynamics.{key}"]:
                 terms |= flag
         self.aero_terms = terms
@@ -164,15 +178,20 @@ class Model:
         A["air_density"] = val("environment.air_density")
         A["wind"] = val("environment.wind")
         A["center_chord_fraction"] = x_ac = val("aerodynamics.center_chord_fraction")
-        if "aerodynamics.rotational_coefficient" not in overrides and scene["aerodynamics.rotational_coefficient"] == "auto":
+        if (
+            "aerodynamics.rotational_coefficient" not in overrides
+            and scene["aerodynamics.rotational_coefficient"] == "auto"
+        ):
             A["rotational_coefficient"] = rotational_coefficient_auto(x_ac)
         else:
             A["rotational_coefficient"] = val("aerodynamics.rotational_coefficient")
         x = np.arange(self.nodes)[None, :] * (span / (self.nodes - 1))[:, None]
         area = (trapezoid_weights(self.nodes, span) * chord_at(scene["wing.chord.shape"], cmax, span, x)).sum(axis=1)
         if np.any((area <= 0) & (lef < 1.0)):
-            raise SceneError(f"numerics.nodes = {self.nodes} with wing.chord.shape = '{scene['wing.chord.shape']}' gives a "
-                             "zero discrete membrane area while the membrane has mass: use at least 3 nodes")
+            raise SceneError(
+                f"numerics.nodes = {self.nodes} with wing.chord.shape = '{scene['wing.chord.shape']}' gives a "
+                "zero discrete membrane area while the membrane has mass: use at least 3 nodes"
+            )
         A["membrane_area"] = np.where(area > 0, area, 1.0)  # discrete area: the lumped wing has exactly wing.mass
 
         def law(base, deg):
@@ -205,7 +224,12 @@ class Model:
         D = device_types(S)
         m = D.Model()
         m.nodes, m.chord_shape, m.coefficients, m.aero_terms, m.mode = (
-            self.nodes, int(self.chord_shape), int(self.coefficients), int(self.aero_terms), int(self.mode))
+            self.nodes,
+            int(self.chord_shape),
+            int(self.coefficients),
+            int(self.aero_terms),
+            int(self.mode),
+        )
         m.torsion_profile, m.bend_y_profile, m.bend_z_profile = (int(k) for k in self.profile_kinds)
         np_dtype = np.float64 if S.__name__ == "float64" else np.float32
         fields = dict(D.Model.vars)

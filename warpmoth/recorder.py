@@ -50,7 +50,7 @@ class Recorder:
 
     def chunk(self, since: dict[str, int]) -> dict[str, np.ndarray]:
         """The records added after ``since`` (list lengths by name, from :meth:`lengths`), stacked per name."""
-        return {k: np.stack(v[since.get(k, 0):]) for k, v in self.lists.items() if len(v) > since.get(k, 0)}
+        return {k: np.stack(v[since.get(k, 0) :]) for k, v in self.lists.items() if len(v) > since.get(k, 0)}
 
     def lengths(self) -> dict[str, int]:
         return {k: len(v) for k, v in self.lists.items()}
@@ -62,17 +62,26 @@ class Recorder:
                 raise KeyError(k)
             self.lists[k].extend(list(v))
 
-    def result(self, *, scene, model, status, peak_internal_torque, wall_time, node_chord=None,
-               leading_edge_radius=None) -> Result:
+    def result(
+        self, *, scene, model, status, peak_internal_torque, wall_time, node_chord=None, leading_edge_radius=None
+    ) -> Result:
         L = {k: np.stack(v) for k, v in self.lists.items() if v}
         res = Result(
-            **{k: L[k] for k in RECORDED}, total_mass=L["total_mass"][0] if "total_mass" in L else None,
-            status=status, scene=scene, frequency=model.frequency.copy(),
-            gravity=model.value("environment.gravity"), peak_internal_torque=peak_internal_torque,
-            record_steps=np.array(self.record_steps), steps_per_period=model.steps_per_period,
+            **{k: L[k] for k in RECORDED},
+            total_mass=L["total_mass"][0] if "total_mass" in L else None,
+            status=status,
+            scene=scene,
+            frequency=model.frequency.copy(),
+            gravity=model.value("environment.gravity"),
+            peak_internal_torque=peak_internal_torque,
+            record_steps=np.array(self.record_steps),
+            steps_per_period=model.steps_per_period,
             params={k: np.asarray(v) for k, v in model.overrides.items()},
-            snapshot_time=L.get("snapshot_time"), internal_wrench=L.get("internal_wrench"),
-            node_x=model.node_positions() if "internal_wrench" in L else None, wall_time=wall_time)
+            snapshot_time=L.get("snapshot_time"),
+            internal_wrench=L.get("internal_wrench"),
+            node_x=model.node_positions() if "internal_wrench" in L else None,
+            wall_time=wall_time,
+        )
         flag_nonfinite_records(res)
         if self.record_nodes is not None:
             res.node_instances = np.array(self.record_nodes)

@@ -12,9 +12,26 @@ import numpy as np
 from .scene import Scene
 
 # per-record arrays [T, B, ...] of a Result, by name (the Recorder stacks the Observation fields of these names)
-RECORDED = ("time", "position", "quaternion", "twist", "acceleration", "joint_angle", "joint_rate", "joint_torque",
-            "reaction_wrench", "tether_wrench", "momentum", "impulse", "com", "aero_force", "aero_moment", "aero_power",
-            "joint_power", "kinetic_energy")
+RECORDED = (
+    "time",
+    "position",
+    "quaternion",
+    "twist",
+    "acceleration",
+    "joint_angle",
+    "joint_rate",
+    "joint_torque",
+    "reaction_wrench",
+    "tether_wrench",
+    "momentum",
+    "impulse",
+    "com",
+    "aero_force",
+    "aero_moment",
+    "aero_power",
+    "joint_power",
+    "kinetic_energy",
+)
 
 
 @dataclass
@@ -22,8 +39,10 @@ class Result:
     """Recorded trajectories, numpy arrays with leading dims [T (records), B (instances)].
 
     Twists are (V, Omega) in the thorax frame; wrenches (f, m).  ``reaction_wrench`` is F_j, the wrench of the
-    thorax on wing j in the joint frame j (eq 6/7/22); ``momentum`` is the structural momentum (linear, angular about the
-    world origin, world axes) and ``impulse`` the total impulse of body + fluid (momentum + the wings' added-mass impulse
+    thorax on wing j in the joint frame j (eq 6/7/22); ``momentum`` is the structural momentum (linear, angular about
+    the
+    world origin, world axes) and ``impulse`` the total impulse of body + fluid (momentum + the wings' added-mass
+    impulse
     M_add eta_r relative to the air), the quantity a zero-momentum start sets to zero."""
 
     time: np.ndarray
@@ -48,7 +67,9 @@ class Result:
     kinetic_energy: np.ndarray | None = None  # [T, B] kinetic energy of thorax + wings (structure only)
     impulse: np.ndarray | None = None  # [T, B, 6] total impulse of body + fluid (world origin, world axes)
     frequency: np.ndarray | None = None  # [B]
-    peak_internal_torque: np.ndarray | None = None  # [B, 3] max |angular part of Lambda| (s, n, a) over records, span, wings
+    peak_internal_torque: np.ndarray | None = (
+        None  # [B, 3] max |angular part of Lambda| (s, n, a) over records, span, wings
+    )
     gravity: np.ndarray | None = None  # [B, 3]
     record_steps: np.ndarray | None = None  # [T] step number of each record
     steps_per_period: int | None = None
@@ -70,8 +91,7 @@ class Result:
         return self.status > 0
 
     def arrays(self) -> dict[str, np.ndarray]:
-        out = {k: getattr(self, k) for k in RECORDED + ("total_mass", "status", "record_steps",
-                                                        "peak_internal_torque")}
+        out = {k: getattr(self, k) for k in RECORDED + ("total_mass", "status", "record_steps", "peak_internal_torque")}
         if self.internal_wrench is not None:
             out.update(snapshot_time=self.snapshot_time, internal_wrench=self.internal_wrench, node_x=self.node_x)
         for k, v in self.params.items():
@@ -83,8 +103,15 @@ class Result:
         truncated file; a symlink is refused); :meth:`load` reads it back."""
         from ._io import atomic_savez
 
-        atomic_savez(path, compressed=True, **self.arrays(), **{"meta:scene_toml": np.array(self.scene.to_toml()),
-                                                               "meta:steps_per_period": np.array(self.steps_per_period)})
+        atomic_savez(
+            path,
+            compressed=True,
+            **self.arrays(),
+            **{
+                "meta:scene_toml": np.array(self.scene.to_toml()),
+                "meta:steps_per_period": np.array(self.steps_per_period),
+            },
+        )
 
     @classmethod
     def load(cls, path) -> "Result":
@@ -137,8 +164,10 @@ class Result:
             "mean_lift_N": lift.tolist(),
             "lift_to_weight": (lift / np.where(weight > 0, weight, np.nan)).tolist(),
             "weight_N": weight.tolist(),
-            "mean_lift_components_N": {k: self.period_mean(Fz[..., i]).tolist()
-                                       for i, k in enumerate(("stationary", "rotational", "added_mass"))},
+            "mean_lift_components_N": {
+                k: self.period_mean(Fz[..., i]).tolist()
+                for i, k in enumerate(("stationary", "rotational", "added_mass"))
+            },
             "mean_horizontal_force_N": self.period_mean(self.aero_force[..., :2].sum(axis=(2, 3))).tolist(),
             "mean_aerodynamic_power_W": (-self.period_mean(self.aero_power.sum(-1))).tolist(),
             "mean_mechanical_power_W": self.period_mean(self.joint_power.sum(-1)).tolist(),
@@ -160,10 +189,14 @@ class Result:
             "thorax_displacement_m": disp.tolist(),
             "thorax_displacement_norm_m": np.linalg.norm(disp, axis=-1).tolist(),
             "peak_flapping_torque_Nm": np.abs(self.joint_torque).max(axis=(0, 2)).tolist(),
-            "momentum_drift_linear_kg_m_s": np.abs(self.momentum[:, :, :3] - self.momentum[:1, :, :3]).max(axis=(0, 2)).tolist(),
+            "momentum_drift_linear_kg_m_s": np.abs(self.momentum[:, :, :3] - self.momentum[:1, :, :3])
+            .max(axis=(0, 2))
+            .tolist(),
             "initial_momentum_structural": self.momentum[0].tolist(),
             "initial_impulse_total": self.impulse[0].tolist() if self.impulse is not None else None,
-            "momentum_drift_angular_kg_m2_s": np.abs(self.momentum[:, :, 3:] - self.momentum[:1, :, 3:]).max(axis=(0, 2)).tolist(),
+            "momentum_drift_angular_kg_m2_s": np.abs(self.momentum[:, :, 3:] - self.momentum[:1, :, 3:])
+            .max(axis=(0, 2))
+            .tolist(),
             "status": ["ok" if s == 0 else f"diverged at step {int(s)}" for s in self.status],
             "total_mass_kg": self.total_mass.tolist(),
             "wall_time_s": self.wall_time,

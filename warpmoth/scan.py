@@ -61,8 +61,19 @@ METRICS = {
     "attitude_change_deg": "rotation angle between the initial and final thorax attitude (deg)",
 }
 STATUS_INVALID = -1  # design parameters refused by the scene rules (not simulated)
-SPEC_KEYS = {"scene", "periods", "sampling", "samples", "seed", "batch", "metrics", "overrides", "parameters",
-             "record_every", "device"}
+SPEC_KEYS = {
+    "scene",
+    "periods",
+    "sampling",
+    "samples",
+    "seed",
+    "batch",
+    "metrics",
+    "overrides",
+    "parameters",
+    "record_every",
+    "device",
+}
 
 
 def _is_number(x) -> bool:
@@ -113,16 +124,25 @@ class ScanSpec:
 
         if not isinstance(self.scene, str):
             bad("scene", "a built-in scene name or a path")
-        if not (isinstance(self.periods, (int, float)) and not isinstance(self.periods, bool) and math.isfinite(self.periods)
-                and self.periods > 0):
+        if not (
+            isinstance(self.periods, (int, float))
+            and not isinstance(self.periods, bool)
+            and math.isfinite(self.periods)
+            and self.periods > 0
+        ):
             bad("periods", "a number > 0")
         if self.sampling not in ("grid", "random", "lhs"):
             bad("sampling", "one of 'grid', 'random', 'lhs'")
         if not isinstance(self.seed, int) or isinstance(self.seed, bool):
             bad("seed", "an integer")
-        if self.sampling != "grid" and (not isinstance(self.samples, int) or isinstance(self.samples, bool) or self.samples < 1):
+        if self.sampling != "grid" and (
+            not isinstance(self.samples, int) or isinstance(self.samples, bool) or self.samples < 1
+        ):
             bad("samples", "an integer >= 1 (random and lhs sampling)")
-        if not (self.batch == "auto" or (isinstance(self.batch, int) and not isinstance(self.batch, bool) and self.batch >= 1)):
+        if not (
+            self.batch == "auto"
+            or (isinstance(self.batch, int) and not isinstance(self.batch, bool) and self.batch >= 1)
+        ):
             bad("batch", "'auto' or an integer >= 1")
         if not isinstance(self.record_every, int) or self.record_every < 0:
             bad("record_every", "an integer >= 0 (0: about 50 records per period)")
@@ -132,27 +152,35 @@ class ScanSpec:
             bad("overrides", "a table of scene keys")
         base = load_scene(self.scene, self.overrides)  # validates the overrides with named errors
         if not isinstance(self.parameters, dict) or not self.parameters:
-            bad("parameters", "a non-empty table of \"dotted.key\" = { values = [...] } or { min, max, count }")
+            bad("parameters", 'a non-empty table of "dotted.key" = { values = [...] } or { min, max, count }')
         for key, rng in self.parameters.items():
             if key not in SCHEMA:
                 coerce_value(key, None)  # unknown-key message with suggestions
             s = SCHEMA[key]
             if not s.per_instance or s.kind != "float":
-                raise SceneError(f"scan parameter '{key}': not a per-instance scalar scene key; scannable keys: "
-                                 + ", ".join(k for k, v in SCHEMA.items() if v.per_instance and v.kind == "float"))
+                raise SceneError(
+                    f"scan parameter '{key}': not a per-instance scalar scene key; scannable keys: "
+                    + ", ".join(k for k, v in SCHEMA.items() if v.per_instance and v.kind == "float")
+                )
             if not isinstance(rng, dict):
-                raise SceneError(f"scan parameter '{key}' = {rng!r}: must be {{ values = [...] }} or {{ min, max, count }}")
+                raise SceneError(
+                    f"scan parameter '{key}' = {rng!r}: must be {{ values = [...] }} or {{ min, max, count }}"
+                )
             extra = set(rng) - {"values", "min", "max", "count"}
             if extra:
-                raise SceneError(f"scan parameter '{key}': unknown field(s) {sorted(extra)} (allowed: values, min, max, count)")
+                raise SceneError(
+                    f"scan parameter '{key}': unknown field(s) {sorted(extra)} (allowed: values, min, max, count)"
+                )
             if "values" in rng:
                 v = rng["values"]
                 if set(rng) != {"values"} or not isinstance(v, list) or len(v) == 0:
                     raise SceneError(f"scan parameter '{key}' = {rng!r}: 'values' must be a non-empty list, alone")
                 for x in v:  # no booleans (1.0/0.0), nested lists (flattened) or strings
                     if not _is_number(x):
-                        raise SceneError(f"scan parameter '{key}': 'values' entry {x!r} is not a number; 'values' "
-                                         "must be a flat list of numbers (no booleans, lists or strings)")
+                        raise SceneError(
+                            f"scan parameter '{key}': 'values' entry {x!r} is not a number; 'values' "
+                            "must be a flat list of numbers (no booleans, lists or strings)"
+                        )
                 if self.sampling != "grid":
                     raise SceneError(f"scan parameter '{key}': 'values' lists need sampling = 'grid' (use min/max)")
             else:
@@ -164,15 +192,31 @@ class ScanSpec:
                 if self.sampling == "grid":
                     c = rng.get("count")
                     if not isinstance(c, int) or isinstance(c, bool) or c < 1:
-                        raise SceneError(f"scan parameter '{key}' = {rng!r}: grid sampling needs an integer count >= 1 "
-                                         "(an empty range)")
+                        raise SceneError(
+                            f"scan parameter '{key}' = {rng!r}: grid sampling needs an integer count >= 1 "
+                            "(an empty range)"
+                        )
                     if c > 1 and lo == hi:
-                        raise SceneError(f"scan parameter '{key}' = {rng!r}: min == max with count > 1 is an empty range")
+                        raise SceneError(
+                            f"scan parameter '{key}' = {rng!r}: min == max with count > 1 is an empty range"
+                        )
         self._base = base
 
     def to_dict(self) -> dict:
-        return {k: getattr(self, k) for k in ("scene", "periods", "sampling", "samples", "seed", "metrics", "overrides",
-                                              "parameters", "record_every")}
+        return {
+            k: getattr(self, k)
+            for k in (
+                "scene",
+                "periods",
+                "sampling",
+                "samples",
+                "seed",
+                "metrics",
+                "overrides",
+                "parameters",
+                "record_every",
+            )
+        }
 
     def fingerprint(self) -> str:
         """Hash of everything that determines the results (not the batch size, device or scheduler)."""
@@ -190,8 +234,11 @@ class ScanSpec:
             axes = []
             for k in canon:
                 r = self.parameters[k]
-                axes.append(np.asarray(r["values"], dtype=float) if "values" in r
-                            else np.linspace(r["min"], r["max"], r["count"]))
+                axes.append(
+                    np.asarray(r["values"], dtype=float)
+                    if "values" in r
+                    else np.linspace(r["min"], r["max"], r["count"])
+                )
             mesh = np.meshgrid(*axes, indexing="ij")
             v = np.stack([m.reshape(-1) for m in mesh], axis=1)
         else:
@@ -211,12 +258,16 @@ def _metrics(m: dict, spec: ScanSpec) -> dict[str, np.ndarray]:
     """The spec's metrics from Simulator.run_metrics output."""
     lift, mech = m["mean_lift_N"], m["mean_mechanical_power_W"]
     out = {
-        "mean_lift_N": lift, "lift_to_weight": lift / np.where(m["weight_N"] > 0, m["weight_N"], np.nan),
+        "mean_lift_N": lift,
+        "lift_to_weight": lift / np.where(m["weight_N"] > 0, m["weight_N"], np.nan),
         "mean_horizontal_force_N": np.linalg.norm(m["mean_horizontal_force_N"], axis=-1),
-        "mean_aerodynamic_power_W": m["mean_aerodynamic_power_W"], "mean_mechanical_power_W": mech,
+        "mean_aerodynamic_power_W": m["mean_aerodynamic_power_W"],
+        "mean_mechanical_power_W": mech,
         "lift_per_power_N_per_W": lift / np.where(mech != 0, mech, np.nan),
-        "peak_flapping_torque_Nm": m["peak_flapping_torque_Nm"], "peak_torsion_torque_Nm": m["peak_torsion_torque_Nm"],
-        "displacement_m": np.linalg.norm(m["displacement_m"], axis=-1), "attitude_change_deg": m["attitude_change_deg"],
+        "peak_flapping_torque_Nm": m["peak_flapping_torque_Nm"],
+        "peak_torsion_torque_Nm": m["peak_torsion_torque_Nm"],
+        "displacement_m": np.linalg.norm(m["displacement_m"], axis=-1),
+        "attitude_change_deg": m["attitude_change_deg"],
     }
     return {k: np.asarray(out[k], dtype=np.float64) for k in spec.metrics}
 
@@ -290,22 +341,43 @@ def auto_batch(spec: ScanSpec, n_designs: int, device: str) -> int:
 STORE_FORMAT = 2  # 2: per-design checksums, canonical parameter order
 # what a scan store may contain (checked on the metadata files before xarray/zarr open anything): numeric data types
 # and lossless numeric codecs only -- no object dtypes, no pickle/json/msgpack/vlen codecs, no custom filters
-SAFE_DTYPES_V3 = {"bool", "int8", "int16", "int32", "int64", "uint8", "uint16", "uint32", "uint64", "float32", "float64"}
+SAFE_DTYPES_V3 = {
+    "bool",
+    "int8",
+    "int16",
+    "int32",
+    "int64",
+    "uint8",
+    "uint16",
+    "uint32",
+    "uint64",
+    "float32",
+    "float64",
+}
 SAFE_CODECS_V3 = {"bytes", "zstd", "blosc", "gzip", "crc32c", "transpose", "sharding_indexed"}
 SAFE_CODECS_V2 = {"zstd", "blosc", "gzip", "zlib", "bz2", "lzma", "lz4", "crc32", "crc32c"}
 _SAFE_DTYPE_V2 = re.compile(r"^[<>|=]?(b1|[iu][1248]|f[48])$")
 
 
-def design_checksums(fingerprint: str, index: np.ndarray, names: list[str], values: np.ndarray,
-                     out: dict[str, np.ndarray], metrics: list[str]) -> np.ndarray:
+def design_checksums(
+    fingerprint: str,
+    index: np.ndarray,
+    names: list[str],
+    values: np.ndarray,
+    out: dict[str, np.ndarray],
+    metrics: list[str],
+) -> np.ndarray:
     """Per-design int64 checksum (> 0) of what a finished design's row must hold: sha256 over the spec fingerprint,
-    the design index, its parameter values and its metrics (both sorted by name) and its status.  Recomputed from the stored
+    the design index, its parameter values and its metrics (both sorted by name) and its status.  Recomputed from the
+    stored
     row on every resume (and by ``warpmoth scan --verify``): a deleted, truncated, swapped or foreign chunk of any
     variable (coordinates included, since the values come from the spec) fails it."""
     index = np.asarray(index, dtype=np.int64)
     order = [names.index(k) for k in sorted(names)]
-    cols = [index.view(np.uint64)[:, None],
-            np.ascontiguousarray(np.asarray(values, dtype=np.float64)[:, order]).view(np.uint64)]
+    cols = [
+        index.view(np.uint64)[:, None],
+        np.ascontiguousarray(np.asarray(values, dtype=np.float64)[:, order]).view(np.uint64),
+    ]
     cols += [np.asarray(out[m], dtype=np.float64).view(np.uint64)[:, None] for m in sorted(metrics)]
     cols.append(np.asarray(out["status"], dtype=np.int64).view(np.uint64)[:, None])
     rows = np.ascontiguousarray(np.concatenate(cols, axis=1).astype("<u8"))
@@ -363,9 +435,11 @@ class ScanStore:
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
-                raise SceneError(f"scan store '{self.path}' is being written by another warpmoth process (lock "
-                                 f"'{self.lock_path}' is held): wait for it to finish, then rerun to resume, or "
-                                 "choose another --out") from None
+                raise SceneError(
+                    f"scan store '{self.path}' is being written by another warpmoth process (lock "
+                    f"'{self.lock_path}' is held): wait for it to finish, then rerun to resume, or "
+                    "choose another --out"
+                ) from None
             try:
                 yield self
             finally:
@@ -381,8 +455,10 @@ class ScanStore:
             raise SceneError(f"scan store '{self.path}' does not exist or is not a folder")
 
         def refuse(where, what):
-            raise SceneError(f"scan store '{self.path}': {where} {what}; a scan store holds only numeric arrays with "
-                             f"the codecs {sorted(SAFE_CODECS_V3 | SAFE_CODECS_V2)}: refusing to open it")
+            raise SceneError(
+                f"scan store '{self.path}': {where} {what}; a scan store holds only numeric arrays with "
+                f"the codecs {sorted(SAFE_CODECS_V3 | SAFE_CODECS_V2)}: refusing to open it"
+            )
 
         def check_v3(where, meta):
             if not isinstance(meta, dict):
@@ -435,8 +511,10 @@ class ScanStore:
                 try:
                     meta = json.loads(f.read_text())
                 except (OSError, ValueError, UnicodeDecodeError) as e:
-                    raise SceneError(f"scan store '{self.path}': {where} is not readable JSON ({e}); remove the "
-                                     "store or choose another --out") from None
+                    raise SceneError(
+                        f"scan store '{self.path}': {where} is not readable JSON ({e}); remove the "
+                        "store or choose another --out"
+                    ) from None
                 if name == "zarr.json":
                     check_v3(where, meta)
                 elif name == ".zarray":
@@ -471,8 +549,10 @@ class ScanStore:
         try:
             return xr.open_zarr(self.path, consolidated=False)
         except Exception as e:
-            raise SceneError(f"scan store '{self.path}' exists but is not a readable scan store ({e}); "
-                             "remove it or choose another --out") from None
+            raise SceneError(
+                f"scan store '{self.path}' exists but is not a readable scan store ({e}); "
+                "remove it or choose another --out"
+            ) from None
 
     # ------------------------------------------------------------ create / verify
     def create_or_open(self, spec: ScanSpec, names: list[str], values: np.ndarray, batch: int) -> int:
@@ -482,12 +562,16 @@ class ScanStore:
         if self.path.exists() or self.path.is_symlink():
             ds = self._open()
             if ds.attrs.get("warpmoth_store_format") != STORE_FORMAT:
-                raise SceneError(f"scan store '{self.path}' was written by another version of warpmoth (store format "
-                                 f"{ds.attrs.get('warpmoth_store_format', 1)!r}, this one writes {STORE_FORMAT}): "
-                                 "remove it or choose another --out")
+                raise SceneError(
+                    f"scan store '{self.path}' was written by another version of warpmoth (store format "
+                    f"{ds.attrs.get('warpmoth_store_format', 1)!r}, this one writes {STORE_FORMAT}): "
+                    "remove it or choose another --out"
+                )
             if ds.attrs.get("warpmoth_fingerprint") != fp:
-                raise SceneError(f"scan store '{self.path}' was written by a different spec (scene, parameters, sampling, "
-                                 "periods, metrics or overrides differ): remove it or choose another --out")
+                raise SceneError(
+                    f"scan store '{self.path}' was written by a different spec (scene, parameters, sampling, "
+                    "periods, metrics or overrides differ): remove it or choose another --out"
+                )
             return int(ds.attrs["batch"])
         import xarray as xr
 
@@ -498,11 +582,17 @@ class ScanStore:
         data["checksum"] = ("design", np.zeros(n, dtype=np.int64))
         data["done"] = ("design", np.zeros(n, dtype=bool))
         ds = xr.Dataset(data, coords={"design": np.arange(n), **coords})
-        ds.attrs.update({"warpmoth_fingerprint": fp, "warpmoth_store_format": STORE_FORMAT,
-                         "spec": json.dumps(spec.to_dict(), default=str), "batch": batch,
-                         "status_codes": "0 ok; k > 0 diverged at step k; -1 parameters refused by the scene rules",
-                         "checksum": "per design: sha256 of (fingerprint, design, parameters, metrics, status)",
-                         **{f"metric:{m}": METRICS[m] for m in spec.metrics}})
+        ds.attrs.update(
+            {
+                "warpmoth_fingerprint": fp,
+                "warpmoth_store_format": STORE_FORMAT,
+                "spec": json.dumps(spec.to_dict(), default=str),
+                "batch": batch,
+                "status_codes": "0 ok; k > 0 diverged at step k; -1 parameters refused by the scene rules",
+                "checksum": "per design: sha256 of (fingerprint, design, parameters, metrics, status)",
+                **{f"metric:{m}": METRICS[m] for m in spec.metrics},
+            }
+        )
         self.path.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.creating-", dir=self.path.parent))
         try:
@@ -524,13 +614,17 @@ class ScanStore:
         fp = spec.fingerprint()
         n, batch = len(values), int(ds.attrs["batch"])
         if ds.sizes.get("design") != n:
-            raise SceneError(f"scan store '{self.path}': {ds.sizes.get('design')} designs, the spec has {n}: "
-                             "remove it or choose another --out")
+            raise SceneError(
+                f"scan store '{self.path}': {ds.sizes.get('design')} designs, the spec has {n}: "
+                "remove it or choose another --out"
+            )
         need = list(names) + list(spec.metrics) + ["status", "checksum", "done", "design"]
         missing = [v for v in need if v not in ds.variables]
         if missing:
-            raise SceneError(f"scan store '{self.path}' lacks the array(s) {missing} (deleted metadata): remove it "
-                             "and rerun, or choose another --out")
+            raise SceneError(
+                f"scan store '{self.path}' lacks the array(s) {missing} (deleted metadata): remove it "
+                "and rerun, or choose another --out"
+            )
         unreadable = []
 
         def read(var, fill, dtype):
@@ -570,8 +664,13 @@ class ScanStore:
                 b = min(a + batch, n)
                 if (done[a:b] != good[a:b]).any() or ("done", a) in unreadable:
                     g["done"][a:b] = good[a:b]
-        return {"good": good, "failed": failed, "coords_repaired": sorted(coord_bad), "unreadable": unreadable,
-                "n_designs": n}
+        return {
+            "good": good,
+            "failed": failed,
+            "coords_repaired": sorted(coord_bad),
+            "unreadable": unreadable,
+            "n_designs": n,
+        }
 
     def done(self) -> np.ndarray:
         """The done flags as stored (not verified; :meth:`verify` checks them against the checksums)."""
@@ -585,7 +684,8 @@ class ScanStore:
         part = xr.Dataset({**{k: ("design", v) for k, v in out.items()}, "checksum": ("design", checksum)})
         part.to_zarr(self.path, region={"design": slice(start, stop)}, consolidated=False)
         xr.Dataset({"done": ("design", np.ones(stop - start, dtype=bool))}).to_zarr(
-            self.path, region={"design": slice(start, stop)}, consolidated=False)
+            self.path, region={"design": slice(start, stop)}, consolidated=False
+        )
 
     def open(self):
         return self._open().load()
@@ -595,14 +695,19 @@ def format_report(store, rep: dict) -> str | None:
     """One line on what :meth:`ScanStore.verify` found (None if nothing)."""
     parts = []
     if len(rep["failed"]):
-        parts.append(f"{len(rep['failed'])} design(s) marked done failed their checksum (designs "
-                     f"{_ranges(rep['failed'])}): recomputed")
+        parts.append(
+            f"{len(rep['failed'])} design(s) marked done failed their checksum (designs "
+            f"{_ranges(rep['failed'])}): recomputed"
+        )
     if rep["coords_repaired"]:
         parts.append(f"coordinate(s) {rep['coords_repaired']} did not match the spec: rewritten")
     if rep["unreadable"]:
-        parts.append(f"{len(rep['unreadable'])} chunk(s) could not be decoded ("
-                     + ", ".join(f"{v} at design {a}" for v, a in rep["unreadable"][:8])
-                     + (", ..." if len(rep["unreadable"]) > 8 else "") + "): their batches recomputed")
+        parts.append(
+            f"{len(rep['unreadable'])} chunk(s) could not be decoded ("
+            + ", ".join(f"{v} at design {a}" for v, a in rep["unreadable"][:8])
+            + (", ..." if len(rep["unreadable"]) > 8 else "")
+            + "): their batches recomputed"
+        )
     return f"scan store '{store}': " + "; ".join(parts) if parts else None
 
 
@@ -615,21 +720,32 @@ def spec_of_store(store) -> ScanSpec:
     try:  # the group's attributes only: no array is decoded (a damaged index must not stop --verify)
         attrs = dict(zarr.open_group(str(st.path), mode="r").attrs)
     except Exception as e:
-        raise SceneError(f"scan store '{store}' is not a readable scan store ({e}); remove it or choose another "
-                         "--out") from None
+        raise SceneError(
+            f"scan store '{store}' is not a readable scan store ({e}); remove it or choose another --out"
+        ) from None
     try:
         spec = ScanSpec.from_dict(json.loads(attrs["spec"]))
     except (KeyError, ValueError) as e:
         raise SceneError(f"scan store '{store}': its spec attribute is missing or unreadable ({e})") from None
     if spec.fingerprint() != attrs.get("warpmoth_fingerprint"):
-        raise SceneError(f"scan store '{store}': its stored spec does not match its fingerprint (modified attributes, "
-                         "or the base scene changed since): give the spec file")
+        raise SceneError(
+            f"scan store '{store}': its stored spec does not match its fingerprint (modified attributes, "
+            "or the base scene changed since): give the spec file"
+        )
     return spec
 
 
-def run_scan(spec: ScanSpec, store, batch: int | None = None, device: str | None = None, client=None,
-             progress: bool | Callable[[int, int], None] = False, stop_after_batches: int | None = None,
-             devices: list[str] | None = None, on_verify: Callable[[dict], None] | None = None):
+def run_scan(
+    spec: ScanSpec,
+    store,
+    batch: int | None = None,
+    device: str | None = None,
+    client=None,
+    progress: bool | Callable[[int, int], None] = False,
+    stop_after_batches: int | None = None,
+    devices: list[str] | None = None,
+    on_verify: Callable[[dict], None] | None = None,
+):
     """Run (or resume) a scan into ``store``; returns the xarray Dataset.  ``client``: a dask.distributed Client
     (one batch per task); default: in-process.  ``devices``: one Dask worker per entry (e.g. ["cuda:0", "cuda:1"]),
     each pinned to its device — on a LocalCluster started here unless ``client`` is given (then worker k uses
@@ -652,7 +768,7 @@ def run_scan(spec: ScanSpec, store, batch: int | None = None, device: str | None
         if on_verify is not None:
             on_verify(rep)
         good = rep["good"]
-        todo = [(a, min(a + batch, n)) for a in range(0, n, batch) if not good[a:min(a + batch, n)].all()]
+        todo = [(a, min(a + batch, n)) for a in range(0, n, batch) if not good[a : min(a + batch, n)].all()]
         n_good = n - sum(b - a for a, b in todo)
         _compute(spec, st, names, values, todo, batch, n, n_good, device, client, devices, progress, stop_after_batches)
         return st.open()
@@ -665,8 +781,9 @@ def _compute(spec, st, names, values, todo, batch, n, n_good, device, client, de
         if client is None and todo:
             from distributed import Client, LocalCluster
 
-            own_cluster = LocalCluster(n_workers=len(devices), threads_per_worker=1, processes=True,
-                                       dashboard_address=None)
+            own_cluster = LocalCluster(
+                n_workers=len(devices), threads_per_worker=1, processes=True, dashboard_address=None
+            )
             client = Client(own_cluster)
         device = devices
     bar = _bar(progress, n, n_good)
@@ -731,7 +848,9 @@ def plot_scan(store, metric: str, out, x: str | None = None, y: str | None = Non
 
     ds = ScanStore(store).open()
     if metric not in ds:
-        raise SceneError(f"metric '{metric}': not in the store (has: {[v for v in ds.data_vars if v not in ('done', 'status')]})")
+        raise SceneError(
+            f"metric '{metric}': not in the store (has: {[v for v in ds.data_vars if v not in ('done', 'status')]})"
+        )
     params = [c for c in ds.coords if c != "design"]
     x = x or params[0]
     y = y if y is not None else (params[1] if len(params) > 1 else None)

@@ -28,8 +28,6 @@ from .errors import SceneError
 MAX_HARMONICS = 3  # Fourier harmonics per time law (the paper's laws use the first one)
 
 
-
-
 @dataclass(frozen=True)
 class Spec:
     kind: str  # float | int | bool | choice | vec3 | list
@@ -89,18 +87,25 @@ def _law(prefix: str, what: str, amp_default: float, unit: str, amp_key="amplitu
     d = {}
     if amp_key == "amplitude_deg":
         d[f"{prefix}.offset_deg"] = _F(0.0, f"{what}: constant offset", "deg", _angle180, "a number in [-180, 180]")
-        d[f"{prefix}.amplitude_deg"] = _F(amp_default, f"{what}: first-harmonic amplitude", "deg", _angle180, "a number in [-180, 180]")
+        d[f"{prefix}.amplitude_deg"] = _F(
+            amp_default, f"{what}: first-harmonic amplitude", "deg", _angle180, "a number in [-180, 180]"
+        )
     d[f"{prefix}.phase_deg"] = _F(0.0, f"{what}: phase lag of the first harmonic, sin(w t - phase)", "deg")
     d[f"{prefix}.higher_amplitude" + ("_deg" if amp_key == "amplitude_deg" else "")] = _L(
-        f"{what}: amplitudes of harmonics 2..{MAX_HARMONICS}", unit)
+        f"{what}: amplitudes of harmonics 2..{MAX_HARMONICS}", unit
+    )
     d[f"{prefix}.higher_phase_deg"] = _L(f"{what}: phases of harmonics 2..{MAX_HARMONICS}", "deg")
     return d
 
 
 def _strain(prefix: str, what: str, profile: str, alpha1: float, alpha2: float, phase: float):
     d = {
-        f"{prefix}.profile": _C(profile, ("none", "exp_saturating", "uniform"),
-                                f"{what}: spatial profile alpha(X); exp_saturating = alpha1 (1 - exp(-alpha2 X)) (paper sec. VII), uniform = alpha1"),
+        f"{prefix}.profile": _C(
+            profile,
+            ("none", "exp_saturating", "uniform"),
+            f"{what}: spatial profile alpha(X); exp_saturating = alpha1 (1 - exp(-alpha2 X)) (paper sec. VII), "
+            "uniform = alpha1",
+        ),
         f"{prefix}.alpha1": _F(alpha1, f"{what}: profile magnitude alpha1", "rad/m"),
         f"{prefix}.alpha2": _F(alpha2, f"{what}: profile rate alpha2", "1/m", _pos, "a number > 0"),
     }
@@ -111,58 +116,121 @@ def _strain(prefix: str, what: str, profile: str, alpha1: float, alpha2: float, 
 
 SCHEMA: dict[str, Spec] = {
     "environment.gravity": _V3([0.0, 0.0, -9.81], "gravity vector in the world frame (z up)", "m/s^2"),
-    "environment.air_density": _F(1.2, "air density (0 switches aerodynamics off exactly)", "kg/m^3", _nonneg, "a number >= 0"),
+    "environment.air_density": _F(
+        1.2, "air density (0 switches aerodynamics off exactly)", "kg/m^3", _nonneg, "a number >= 0"
+    ),
     "environment.wind": _V3([0.0, 0.0, 0.0], "uniform wind velocity in the world frame", "m/s"),
-    "aerodynamics.coefficients": _C("dickinson1999", ("dickinson1999", "sinusoidal", "wang2004", "thin_airfoil"),
-                                    "stationary C_L, C_D fits: dickinson1999 = 0.225 + 1.58 sin(2.13a - 7.20), 1.92 - 1.55 cos(2.04a - 9.82) "
-                                    "(deg); sinusoidal = 1.8 sin 2a, 1.9 - 1.5 cos 2a; wang2004 = 1.2 sin 2a, 1.4 - cos 2a; "
-                                    "thin_airfoil = potential-flow flat plate, normal force 2 pi sin a (pi sin 2a, 2 pi sin^2 a)"),
+    "aerodynamics.coefficients": _C(
+        "dickinson1999",
+        ("dickinson1999", "sinusoidal", "wang2004", "thin_airfoil"),
+        "stationary C_L, C_D fits: dickinson1999 = 0.225 + 1.58 sin(2.13a - 7.20), 1.92 - 1.55 cos(2.04a - 9.82) "
+        "(deg); sinusoidal = 1.8 sin 2a, 1.9 - 1.5 cos 2a; wang2004 = 1.2 sin 2a, 1.4 - cos 2a; "
+        "thin_airfoil = potential-flow flat plate, normal force 2 pi sin a (pi sin 2a, 2 pi sin^2 a)",
+    ),
     "aerodynamics.rotational_coefficient": Spec(
-        "float", "auto", "C_rot of the rotational circulation rho c^2 |U| C_rot Omega_s; \"auto\" = pi (0.75 - "
+        "float",
+        "auto",
+        'C_rot of the rotational circulation rho c^2 |U| C_rot Omega_s; "auto" = pi (0.75 - '
         "center_chord_fraction), consistent with the stationary term taken at that point (thin-airfoil 3/4-chord "
-        "circulation, see kernels/aerodynamics.py), or a number (e.g. a measured 1.55)", "", True, _any,
-        "\"auto\" or any finite number", auto=True),
-    "aerodynamics.center_chord_fraction": _F(0.25, "aerodynamic centre, chord fraction from the leading edge", "",
-                                             _fraction, "a number in [0, 1]"),
-    "aerodynamics.stationary": Spec("bool", True, "stationary (translational) lift and drag on", "", False, None, "true or false"),
+        "circulation, see kernels/aerodynamics.py), or a number (e.g. a measured 1.55)",
+        "",
+        True,
+        _any,
+        '"auto" or any finite number',
+        auto=True,
+    ),
+    "aerodynamics.center_chord_fraction": _F(
+        0.25, "aerodynamic centre, chord fraction from the leading edge", "", _fraction, "a number in [0, 1]"
+    ),
+    "aerodynamics.stationary": Spec(
+        "bool", True, "stationary (translational) lift and drag on", "", False, None, "true or false"
+    ),
     "aerodynamics.rotational": Spec("bool", True, "rotational circulation on", "", False, None, "true or false"),
     "aerodynamics.added_mass": Spec("bool", True, "flat-plate added mass on", "", False, None, "true or false"),
     "thorax.mass": _F(1.62e-3, "thorax mass", "kg", _pos, "a number > 0"),
-    "thorax.semi_axes": _V3([0.020, 0.005, 0.005], "ellipsoid semi-axes along thorax x (forward), y (left), z (up)", "m",
-                            lambda v: all(x > 0 for x in v), "3 numbers > 0"),
-    "thorax.mode": _C("free", ("free", "tethered", "prescribed"),
-                      "free flight; tethered = thorax held fixed; prescribed = thorax moves at the constant body twist "
-                      "initial.twist (a screw motion); the last two report the holding wrench"),
+    "thorax.semi_axes": _V3(
+        [0.020, 0.005, 0.005],
+        "ellipsoid semi-axes along thorax x (forward), y (left), z (up)",
+        "m",
+        lambda v: all(x > 0 for x in v),
+        "3 numbers > 0",
+    ),
+    "thorax.mode": _C(
+        "free",
+        ("free", "tethered", "prescribed"),
+        "free flight; tethered = thorax held fixed; prescribed = thorax moves at the constant body twist "
+        "initial.twist (a screw motion); the last two report the holding wrench",
+    ),
     "wing.span": _F(0.055, "leading-edge length l", "m", _pos, "a number > 0"),
-    "wing.chord.shape": _C("elliptic", ("elliptic", "uniform"),
-                           "chord distribution c(X): elliptic = c_max sqrt(1-(2X/l-1)^2), uniform = c_max"),
+    "wing.chord.shape": _C(
+        "elliptic",
+        ("elliptic", "uniform"),
+        "chord distribution c(X): elliptic = c_max sqrt(1-(2X/l-1)^2), uniform = c_max",
+    ),
     "wing.chord.max": _F(0.030, "maximum chord c_max", "m", _pos, "a number > 0"),
     "wing.mass": _F(0.09e-3, "mass of one wing (leading edge + membrane)", "kg", _pos, "a number > 0"),
-    "wing.leading_edge.mass_fraction": _F(0.3, "share of the wing mass in the leading edge (rest: membrane, uniform areal density)",
-                                          "", _fraction, "a number in [0, 1]"),
-    "wing.leading_edge.radius": _F(0.5e-3, "leading-edge radius (section rotational inertia of the rod)", "m", _nonneg, "a number >= 0"),
-    "wing.root_position": _V3([0.0, -0.005, 0.0], "right-wing root in the thorax frame (left wing mirrored, y -> -y)", "m"),
-    "wing.stroke_plane_deg": _F(0.0, "tilt of the flapping axis about thorax y (0: flapping axis = thorax z)", "deg", _angle180,
-                                "a number in [-180, 180]"),
+    "wing.leading_edge.mass_fraction": _F(
+        0.3,
+        "share of the wing mass in the leading edge (rest: membrane, uniform areal density)",
+        "",
+        _fraction,
+        "a number in [0, 1]",
+    ),
+    "wing.leading_edge.radius": _F(
+        0.5e-3, "leading-edge radius (section rotational inertia of the rod)", "m", _nonneg, "a number >= 0"
+    ),
+    "wing.root_position": _V3(
+        [0.0, -0.005, 0.0], "right-wing root in the thorax frame (left wing mirrored, y -> -y)", "m"
+    ),
+    "wing.stroke_plane_deg": _F(
+        0.0,
+        "tilt of the flapping axis about thorax y (0: flapping axis = thorax z)",
+        "deg",
+        _angle180,
+        "a number in [-180, 180]",
+    ),
     "kinematics.flap.frequency": _F(25.0, "flapping frequency f (w = 2 pi f)", "Hz", _pos, "a number > 0"),
     **_law("kinematics.flap", "flapping angle r(t) (eq 1-4)", 60.0, "deg"),
-    **_law("kinematics.pitch", "root pitch (feathering) angle about the span axis, before the leading edge", 0.0, "deg"),
+    **_law(
+        "kinematics.pitch", "root pitch (feathering) angle about the span axis, before the leading edge", 0.0, "deg"
+    ),
     **_strain("kinematics.torsion", "torsion strain K_X (eq 16)", "exp_saturating", 15.5, 100.0, 90.0),
     **_strain("kinematics.bending_y", "bending strain K_Y (eq 16)", "none", 0.0, 100.0, 0.0),
-    **_strain("kinematics.bending_z", "bending strain K_Z, flexion in the stroke plane (eq 16)", "none", 0.0, 100.0, 0.0),
-    "numerics.nodes": Spec("int", 32, "cross-sections N per wing (nodes of the spatial grid, root and tip included)", "",
-                           False, lambda n: 2 <= n <= 4096, "an integer in [2, 4096]"),
-    "numerics.steps_per_period": Spec("int", 200, "time steps per flapping period (RK4)", "", False,
-                                      lambda n: 4 <= n <= 10_000_000, "an integer >= 4"),
+    **_strain(
+        "kinematics.bending_z", "bending strain K_Z, flexion in the stroke plane (eq 16)", "none", 0.0, 100.0, 0.0
+    ),
+    "numerics.nodes": Spec(
+        "int",
+        32,
+        "cross-sections N per wing (nodes of the spatial grid, root and tip included)",
+        "",
+        False,
+        lambda n: 2 <= n <= 4096,
+        "an integer in [2, 4096]",
+    ),
+    "numerics.steps_per_period": Spec(
+        "int", 200, "time steps per flapping period (RK4)", "", False, lambda n: 4 <= n <= 10_000_000, "an integer >= 4"
+    ),
     "numerics.precision": _C("float64", ("float64", "float32"), "floating-point precision of the kernels"),
     "initial.position": _V3([0.0, 0.0, 0.0], "initial thorax position", "m"),
     "initial.euler_deg": _V3([0.0, 0.0, 0.0], "initial thorax attitude: roll, pitch, yaw (ZYX order)", "deg"),
-    "initial.twist": _V6([0.0] * 6, "initial thorax body twist (V, Omega); used when zero_momentum is false and by "
-                         "the prescribed mode", "m/s, rad/s"),
-    "initial.zero_momentum": Spec("bool", True, "free flight: start with the thorax twist that makes the total impulse of "
-                                  "body + surrounding fluid zero (structural momentum + added-mass impulse of the wings, "
-                                  "relative to the air; in vacuum, the total momentum), as for a moth released in still "
-                                  "air; false: the thorax starts at initial.twist", "", False, None, "true or false"),
+    "initial.twist": _V6(
+        [0.0] * 6,
+        "initial thorax body twist (V, Omega); used when zero_momentum is false and by the prescribed mode",
+        "m/s, rad/s",
+    ),
+    "initial.zero_momentum": Spec(
+        "bool",
+        True,
+        "free flight: start with the thorax twist that makes the total impulse of "
+        "body + surrounding fluid zero (structural momentum + added-mass impulse of the wings, "
+        "relative to the air; in vacuum, the total momentum), as for a moth released in still "
+        "air; false: the thorax starts at initial.twist",
+        "",
+        False,
+        None,
+        "true or false",
+    ),
 }
 
 
@@ -180,8 +248,9 @@ def _flatten(d: dict, prefix: str = "") -> dict[str, Any]:
             items = [(key, v)]
         for kk, vv in items:
             if kk in out:
-                raise SceneError(f"scene key '{kk}' is given twice (e.g. as a quoted dotted key and in a table): "
-                                 "give it once")
+                raise SceneError(
+                    f"scene key '{kk}' is given twice (e.g. as a quoted dotted key and in a table): give it once"
+                )
             out[kk] = vv
     return out
 
@@ -235,13 +304,21 @@ def coerce_value(key: str, value: Any) -> Any:
         return value
     if s.kind in ("vec3", "vec6"):
         n = 3 if s.kind == "vec3" else 6
-        if (not isinstance(value, (list, tuple, np.ndarray)) or len(value) != n or not all(_is_num(x) for x in value)
-                or not all(math.isfinite(float(x)) for x in value) or not s.check([float(x) for x in value])):
+        if (
+            not isinstance(value, (list, tuple, np.ndarray))
+            or len(value) != n
+            or not all(_is_num(x) for x in value)
+            or not all(math.isfinite(float(x)) for x in value)
+            or not s.check([float(x) for x in value])
+        ):
             raise SceneError(bad)
         return [float(x) for x in value]
     if s.kind == "list":
-        if (not isinstance(value, (list, tuple, np.ndarray)) or len(value) > s.max_len
-                or not all(_is_num(x) and math.isfinite(float(x)) for x in value)):
+        if (
+            not isinstance(value, (list, tuple, np.ndarray))
+            or len(value) > s.max_len
+            or not all(_is_num(x) and math.isfinite(float(x)) for x in value)
+        ):
             raise SceneError(bad)
         return [float(x) for x in value]
     raise AssertionError(s.kind)  # pragma: no cover
@@ -276,8 +353,9 @@ class Scene:
         groups: dict[str, list[str]] = {}
         for k in SCHEMA:
             table, leaf = k.rsplit(".", 1)
-            groups.setdefault(table, []).append(f"{leaf} = {_toml_value(self.values[k])}"
-                                                + (f"  # {SCHEMA[k].unit}" if SCHEMA[k].unit else ""))
+            groups.setdefault(table, []).append(
+                f"{leaf} = {_toml_value(self.values[k])}" + (f"  # {SCHEMA[k].unit}" if SCHEMA[k].unit else "")
+            )
         for table, entries in groups.items():
             lines.append(f"\n[{table}]")
             lines.extend(entries)
@@ -301,7 +379,13 @@ def _validate(flat: dict[str, Any]) -> dict[str, Any]:
     for k, s in SCHEMA.items():
         if k not in out:
             out[k] = copy.deepcopy(s.default)
-    for base in ("kinematics.flap", "kinematics.pitch", "kinematics.torsion", "kinematics.bending_y", "kinematics.bending_z"):
+    for base in (
+        "kinematics.flap",
+        "kinematics.pitch",
+        "kinematics.torsion",
+        "kinematics.bending_y",
+        "kinematics.bending_z",
+    ):
         ak = f"{base}.higher_amplitude_deg" if f"{base}.higher_amplitude_deg" in SCHEMA else f"{base}.higher_amplitude"
         pk = f"{base}.higher_phase_deg"
         if len(out[ak]) != len(out[pk]):
@@ -337,14 +421,17 @@ def load_scene(name_or_path: str | Path = "hawkmoth", overrides: dict[str, Any] 
     else:
         names = builtin_scenes()
         if str(name_or_path) not in names:
-            raise SceneError(f"scene '{name_or_path}': not a file and not a built-in scene (built-in: {', '.join(names)})")
+            raise SceneError(
+                f"scene '{name_or_path}': not a file and not a built-in scene (built-in: {', '.join(names)})"
+            )
         text = resources.files("warpmoth.scenes").joinpath(f"{name_or_path}.toml").read_text()
         source, name = f"built-in:{name_or_path}", str(name_or_path)
     return load_scene_text(text, source=source, name=name, overrides=overrides)
 
 
-def load_scene_text(text: str, source: str = "<text>", name: str = "scene", overrides: dict[str, Any] | None = None
-                    ) -> Scene:
+def load_scene_text(
+    text: str, source: str = "<text>", name: str = "scene", overrides: dict[str, Any] | None = None
+) -> Scene:
     """Parse and validate a scene from TOML text (e.g. the resolved scene stored in a result)."""
     try:
         raw = tomllib.loads(text)

@@ -39,6 +39,7 @@ _initialised = False
 class RunInterrupted(RuntimeError):
     """Raised by the test hook ``_stop_after_records`` of Simulator.run (simulates a killed run)."""
 
+
 if not os.environ.get("WARPMOTH_VERBOSE"):
     wp.config.log_level = wp.LOG_WARNING  # no per-module load lines; WARPMOTH_VERBOSE=1 shows them
 
@@ -65,17 +66,27 @@ def euler_zyx_to_quat(roll: float, pitch: float, yaw: float) -> np.ndarray:
     cr, sr = math.cos(roll / 2), math.sin(roll / 2)
     cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
     cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return np.array([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-                     cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy])
+    return np.array(
+        [
+            cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+        ]
+    )
 
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrices [..., 3, 3] of unit quaternions (w, x, y, z) [..., 4]."""
     w, x, y, z = np.moveaxis(q, -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], -2)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
 
 
 def allocate(struct, device, batch: int, nodes: int = 1, **shapes):
@@ -159,8 +170,9 @@ class Simulator:
     >>> res = sim.run(periods=2)
     """
 
-    def __init__(self, scene: Scene | str = "hawkmoth", batch: int = 1, device: str = "cpu",
-                 params: dict[str, Any] | None = None):
+    def __init__(
+        self, scene: Scene | str = "hawkmoth", batch: int = 1, device: str = "cpu", params: dict[str, Any] | None = None
+    ):
         if isinstance(scene, str):
             scene = load_scene(scene)
         if not isinstance(scene, Scene):
@@ -193,8 +205,10 @@ class Simulator:
 
     # ------------------------------------------------------------------ state
     def initial_state(self) -> State:
-        """Thorax at initial.position / initial.euler_deg; twist initial.twist (free, prescribed) or zero (tethered), or in
-        free flight with initial.zero_momentum the twist of zero total impulse of body + fluid (``zero_impulse_twist``)."""
+        """Thorax at initial.position / initial.euler_deg; twist initial.twist (free, prescribed) or zero (tethered),
+        or in
+        free flight with initial.zero_momentum the twist of zero total impulse of body + fluid
+        (``zero_impulse_twist``)."""
         B = self.model.batch
         st = State(B, self.device, self.S)
         pos = self.model.value("initial.position")
@@ -206,14 +220,24 @@ class Simulator:
             st.eta.assign(self.model.value("initial.twist").astype(self.np_dtype))
         if self.model.zero_momentum:
             self._launch_sweep(st, self._obs_sweep, store_nodes=True)
-            wp.launch(self.k_thx.zero_impulse_twist, dim=B, device=self.device,
-                      inputs=[self.model_data, self._obs_sweep], outputs=[st.eta])
+            wp.launch(
+                self.k_thx.zero_impulse_twist,
+                dim=B,
+                device=self.device,
+                inputs=[self.model_data, self._obs_sweep],
+                outputs=[st.eta],
+            )
         return st
 
     # ------------------------------------------------------------------ step
     def _launch_sweep(self, st: State, sweep, store_nodes: bool = False):
-        wp.launch(self.k_fwd.wing_forward_sweep, dim=(self.model.batch, 2), device=self.device,
-                  inputs=[self.model_data, int(store_nodes), st.data], outputs=[sweep])
+        wp.launch(
+            self.k_fwd.wing_forward_sweep,
+            dim=(self.model.batch, 2),
+            device=self.device,
+            inputs=[self.model_data, int(store_nodes), st.data],
+            outputs=[sweep],
+        )
 
     def step(self, state_in: State, state_out: State):
         """One RK4 step of every instance: state_in -> state_out (state_in is not modified)."""
@@ -225,14 +249,24 @@ class Simulator:
             sweep = self._sweeps[k]
             self._launch_sweep(ys, sweep)
             nxt = self._stage[k]
-            wp.launch(self.k_thx.rk4_stage, dim=B, device=dev,
-                      inputs=[self.model_data, y.data, ys.data, sweep, S(cs[k])], outputs=[self._rates[k], nxt.data])
+            wp.launch(
+                self.k_thx.rk4_stage,
+                dim=B,
+                device=dev,
+                inputs=[self.model_data, y.data, ys.data, sweep, S(cs[k])],
+                outputs=[self._rates[k], nxt.data],
+            )
             ys = nxt
         sweep = self._sweeps[3]
         self._launch_sweep(ys, sweep)
         k1, k2, k3 = self._rates
-        wp.launch(self.k_thx.rk4_finish, dim=B, device=dev,
-                  inputs=[self.model_data, y.data, ys.data, sweep, k1, k2, k3], outputs=[state_out.data])
+        wp.launch(
+            self.k_thx.rk4_finish,
+            dim=B,
+            device=dev,
+            inputs=[self.model_data, y.data, ys.data, sweep, k1, k2, k3],
+            outputs=[state_out.data],
+        )
 
     def advance(self, state: State, n: int, use_graph: bool = True) -> State:
         """Advance ``state`` by n steps in place (ping-pong through an internal buffer).  With ``use_graph`` the step
@@ -259,36 +293,64 @@ class Simulator:
 
     # ------------------------------------------------------------------ observation
     def _observe_device(self, state: State, internal_wrench: bool, prescribed_acceleration=None):
-        """Launches of an observation (no host copy): sweep with node storage, ``observe``, optionally the Lambda sweep."""
+        """Launches of an observation (no host copy): sweep with node storage, ``observe``, optionally the Lambda
+        sweep."""
         B, dev = self.model.batch, self.device
         self._launch_sweep(state, self._obs_sweep, store_nodes=True)
         mode = int(self.model.mode)
         if prescribed_acceleration is not None:
-            self._prescribed.assign(np.broadcast_to(np.asarray(prescribed_acceleration, dtype=self.np_dtype), (B, 6)).copy())
+            self._prescribed.assign(
+                np.broadcast_to(np.asarray(prescribed_acceleration, dtype=self.np_dtype), (B, 6)).copy()
+            )
             mode = int(Mode.PRESCRIBED)
-        wp.launch(self.k_thx.observe, dim=B, device=dev,
-                  inputs=[self.model_data, mode, state.data, self._obs_sweep, self._prescribed], outputs=[self._obs])
+        wp.launch(
+            self.k_thx.observe,
+            dim=B,
+            device=dev,
+            inputs=[self.model_data, mode, state.data, self._obs_sweep, self._prescribed],
+            outputs=[self._obs],
+        )
         if internal_wrench:
-            wp.launch(self.k_bwd.wing_internal_wrench, dim=(B, 2), device=dev,
-                      inputs=[self.model_data, self._obs_sweep, self._obs], outputs=[self._lam])
+            wp.launch(
+                self.k_bwd.wing_internal_wrench,
+                dim=(B, 2),
+                device=dev,
+                inputs=[self.model_data, self._obs_sweep, self._obs],
+                outputs=[self._lam],
+            )
 
-    def observe(self, state: State, internal_wrench: bool = False, prescribed_acceleration=None,
-                copy_field: bool = True) -> Observation:
+    def observe(
+        self, state: State, internal_wrench: bool = False, prescribed_acceleration=None, copy_field: bool = True
+    ) -> Observation:
         """Forward sweep with node storage + eq (10), F_j, torques, momentum; with ``internal_wrench`` the Lambda field
-        (20) and everything that needs it (added-mass wrench, powers, world-axes aerodynamic force), ``copy_field=False``:
+        (20) and everything that needs it (added-mass wrench, powers, world-axes aerodynamic force),
+        ``copy_field=False``:
         run the backward sweep but do not copy the [B, 2, N, 6] field to the host."""
         self._observe_device(state, internal_wrench, prescribed_acceleration)
         st = state.numpy()
         sw, ob = self._obs_sweep, self._obs
         o = Observation(
-            time=st["t"], position=st["p"], quaternion=st["q"], twist=st["eta"],
-            acceleration=ob.thorax_acceleration.numpy().copy(), tether_wrench=ob.tether_wrench.numpy().copy(),
-            reaction_wrench=ob.reaction_wrench.numpy().copy(), joint_acceleration=ob.joint_acceleration.numpy().copy(),
-            joint_angle=ob.joint_angle.numpy().copy(), joint_rate=ob.joint_rate.numpy().copy(), joint_torque=ob.joint_torque.numpy().copy(),
-            joint_R=ob.joint_R.numpy().copy(), joint_P=ob.joint_P.numpy().copy(), momentum=ob.momentum.numpy().copy(),
-            impulse=ob.impulse.numpy().copy(), com=ob.com.numpy().copy(), total_mass=ob.total_mass.numpy().copy(),
-            kinetic_energy=ob.kinetic_energy.numpy().copy(), aero_stationary_root=sw.aero_stationary.numpy().copy(),
-            aero_rotational_root=sw.aero_rotational.numpy().copy())
+            time=st["t"],
+            position=st["p"],
+            quaternion=st["q"],
+            twist=st["eta"],
+            acceleration=ob.thorax_acceleration.numpy().copy(),
+            tether_wrench=ob.tether_wrench.numpy().copy(),
+            reaction_wrench=ob.reaction_wrench.numpy().copy(),
+            joint_acceleration=ob.joint_acceleration.numpy().copy(),
+            joint_angle=ob.joint_angle.numpy().copy(),
+            joint_rate=ob.joint_rate.numpy().copy(),
+            joint_torque=ob.joint_torque.numpy().copy(),
+            joint_R=ob.joint_R.numpy().copy(),
+            joint_P=ob.joint_P.numpy().copy(),
+            momentum=ob.momentum.numpy().copy(),
+            impulse=ob.impulse.numpy().copy(),
+            com=ob.com.numpy().copy(),
+            total_mass=ob.total_mass.numpy().copy(),
+            kinetic_energy=ob.kinetic_energy.numpy().copy(),
+            aero_stationary_root=sw.aero_stationary.numpy().copy(),
+            aero_rotational_root=sw.aero_rotational.numpy().copy(),
+        )
         if internal_wrench:
             lam = self._lam
             if copy_field:
@@ -296,10 +358,22 @@ class Simulator:
             o.internal_wrench_root = lam.root.numpy().copy()
             o.added_mass_root = lam.added_mass_wrench.numpy().copy()
             o.aero_force, o.aero_moment = self._aero_world(st, o)
-            o.aero_power = np.stack([sw.power_stationary.numpy().copy().sum(1), sw.power_rotational.numpy().copy().sum(1),
-                                     lam.power_added_mass.numpy().copy().sum(1)], axis=-1)
-            o.joint_power = np.stack([(o.joint_torque * o.joint_rate).sum(1), lam.power_strain.numpy().copy().sum(1),
-                                      lam.power_pitch.numpy().copy().sum(1)], axis=-1)
+            o.aero_power = np.stack(
+                [
+                    sw.power_stationary.numpy().copy().sum(1),
+                    sw.power_rotational.numpy().copy().sum(1),
+                    lam.power_added_mass.numpy().copy().sum(1),
+                ],
+                axis=-1,
+            )
+            o.joint_power = np.stack(
+                [
+                    (o.joint_torque * o.joint_rate).sum(1),
+                    lam.power_strain.numpy().copy().sum(1),
+                    lam.power_pitch.numpy().copy().sum(1),
+                ],
+                axis=-1,
+            )
         return o
 
     def run_metrics(self, periods: float, record_every: int = 1, use_graph: bool = True) -> dict[str, np.ndarray]:
@@ -317,22 +391,30 @@ class Simulator:
             self.advance(a, target - step, use_graph=use_graph)
             step = target
             self._observe_device(a, internal_wrench=True)
-            wp.launch(self.k_met.accumulate_metrics, dim=B, device=self.device,
-                      inputs=[self.model_data, self.S(float(w[k])), a.data, self._obs_sweep, self._obs, self._lam],
-                      outputs=[acc])
+            wp.launch(
+                self.k_met.accumulate_metrics,
+                dim=B,
+                device=self.device,
+                inputs=[self.model_data, self.S(float(w[k])), a.data, self._obs_sweep, self._obs, self._lam],
+                outputs=[acc],
+            )
         A = {k: v.astype(np.float64) for k, v in _struct_numpy(acc).items()}
         last = a.numpy()
         g = np.linalg.norm(self.model.value("environment.gravity"), axis=-1)
         wsum = A["weight"]
         q0, q1 = first["q"], last["q"]
-        return {"mean_lift_N": A["lift"] / wsum, "weight_N": self.model.total_mass * g,
-                "mean_horizontal_force_N": np.stack([A["force_x"], A["force_y"]], -1) / wsum[:, None],
-                "mean_aerodynamic_power_W": -A["power_air_to_wings"] / wsum,
-                "mean_mechanical_power_W": A["power_mechanical"] / wsum,
-                "peak_flapping_torque_Nm": A["peak_flapping_torque"], "peak_torsion_torque_Nm": A["peak_torsion_torque"],
-                "displacement_m": last["p"] - first["p"],
-                "attitude_change_deg": np.degrees(2 * np.arccos(np.clip(np.abs((q0 * q1).sum(-1)), 0, 1))),
-                "status": _flag_nonfinite_metrics(last["status"], np.stack(list(A.values()), axis=1), nsteps)}
+        return {
+            "mean_lift_N": A["lift"] / wsum,
+            "weight_N": self.model.total_mass * g,
+            "mean_horizontal_force_N": np.stack([A["force_x"], A["force_y"]], -1) / wsum[:, None],
+            "mean_aerodynamic_power_W": -A["power_air_to_wings"] / wsum,
+            "mean_mechanical_power_W": A["power_mechanical"] / wsum,
+            "peak_flapping_torque_Nm": A["peak_flapping_torque"],
+            "peak_torsion_torque_Nm": A["peak_torsion_torque"],
+            "displacement_m": last["p"] - first["p"],
+            "attitude_change_deg": np.degrees(2 * np.arccos(np.clip(np.abs((q0 * q1).sum(-1)), 0, 1))),
+            "status": _flag_nonfinite_metrics(last["status"], np.stack(list(A.values()), axis=1), nsteps),
+        }
 
     def _record_steps(self, periods, record_every):
         if not (isinstance(periods, (int, float)) and math.isfinite(periods) and periods > 0):
@@ -363,8 +445,13 @@ class Simulator:
 
     def _run_key(self, periods, record_every, snap, record_nodes, initial) -> str:
         """Fingerprint of a run's arguments, for checkpoints."""
-        h = hashlib.sha256(json.dumps([self.scene.values, self.model.batch, periods, record_every, snap, record_nodes,
-                                       initial is not None], sort_keys=True, default=str).encode())
+        h = hashlib.sha256(
+            json.dumps(
+                [self.scene.values, self.model.batch, periods, record_every, snap, record_nodes, initial is not None],
+                sort_keys=True,
+                default=str,
+            ).encode()
+        )
         for k in sorted(self.model.overrides):
             h.update(k.encode())
             h.update(np.ascontiguousarray(self.model.overrides[k]).tobytes())
@@ -379,15 +466,19 @@ class Simulator:
         if initial.batch != B:
             raise SceneError(f"initial: a State of batch {initial.batch}, this simulator has batch {B}")
         if initial.S != self.S:
-            raise SceneError(f"initial: a State of precision {initial.S.__name__}, this simulator runs in "
-                             f"{self.model.precision} (a State of another precision)")
+            raise SceneError(
+                f"initial: a State of precision {initial.S.__name__}, this simulator runs in "
+                f"{self.model.precision} (a State of another precision)"
+            )
         q = initial.q.numpy().astype(np.float64)
         with np.errstate(invalid="ignore"):  # non-finite instances are allowed: the step flags them as diverged
             bad = np.isfinite(q).all(axis=1) & (np.abs(np.linalg.norm(q, axis=1) - 1.0) > 1e-3)
         if bad.any():
             i = int(np.argmax(bad))
-            raise SceneError(f"initial: instance {i} has the quaternion {q[i].tolist()}: must be a unit quaternion "
-                             "(w, x, y, z), e.g. from Simulator.initial_state()")
+            raise SceneError(
+                f"initial: instance {i} has the quaternion {q[i].tolist()}: must be a unit quaternion "
+                "(w, x, y, z), e.g. from Simulator.initial_state()"
+            )
 
     @staticmethod
     def _aero_world(st: dict, o: Observation):
@@ -407,16 +498,29 @@ class Simulator:
         Rj, Pj = obs.joint_R.astype(np.float64), obs.joint_P.astype(np.float64)  # [B,2,3,3], [B,2,3]
         Rn, pn = sw.node_R.numpy().astype(np.float64), sw.node_p.numpy().astype(np.float64)
         R_w = np.einsum("bij,bwjk,bwnkl->bwnil", R_o, Rj, Rn)
-        p_w = (st["p"][:, None, None, :] + np.einsum("bij,bwj->bwi", R_o, Pj)[:, :, None, :]
-               + np.einsum("bij,bwjk,bwnk->bwni", R_o, Rj, pn))
+        p_w = (
+            st["p"][:, None, None, :]
+            + np.einsum("bij,bwj->bwi", R_o, Pj)[:, :, None, :]
+            + np.einsum("bij,bwjk,bwnk->bwni", R_o, Rj, pn)
+        )
         return R_w, p_w
 
     # ------------------------------------------------------------------ run
-    def run(self, periods: float = 5, record_every: int = 1, snapshots: int | list[int] | None = None,
-            progress: bool | Callable[[int, int], None] = False, initial: State | None = None,
-            record_nodes: list[int] | None = None, use_graph: bool = True, checkpoint=None,
-            checkpoint_every: int = 100, keep_checkpoint: bool = False, restart: bool = False,
-            _stop_after_records: int | None = None) -> Result:
+    def run(
+        self,
+        periods: float = 5,
+        record_every: int = 1,
+        snapshots: int | list[int] | None = None,
+        progress: bool | Callable[[int, int], None] = False,
+        initial: State | None = None,
+        record_nodes: list[int] | None = None,
+        use_graph: bool = True,
+        checkpoint=None,
+        checkpoint_every: int = 100,
+        keep_checkpoint: bool = False,
+        restart: bool = False,
+        _stop_after_records: int | None = None,
+    ) -> Result:
         """Integrate ``periods`` flapping periods (periods * steps_per_period steps) and record every ``record_every``
         steps.  ``snapshots``: record indices (or a count, spread evenly) at which the Lambda field is stored.
         ``record_nodes``: instance indices whose node poses and Lambda are kept at every record (USD export).
@@ -432,7 +536,9 @@ class Simulator:
         elif isinstance(snapshots, (int, np.integer)) and not isinstance(snapshots, bool):
             if snapshots < 0:
                 raise SceneError(f"snapshots = {snapshots}: must be a count >= 0 or a list of record indices")
-            snap = set(np.linspace(0, T - 1, max(1, snapshots)).round().astype(int).tolist()) if snapshots > 0 else set()
+            snap = (
+                set(np.linspace(0, T - 1, max(1, snapshots)).round().astype(int).tolist()) if snapshots > 0 else set()
+            )
         else:
             snap = set(int(s) for s in snapshots)
             if any(s < 0 or s >= T for s in snap):
@@ -476,16 +582,26 @@ class Simulator:
                 if bar is not None:
                     bar(step, nsteps)
             o = self.observe(a, internal_wrench=True, copy_field=rec.needs_field(ri))
-            wp.launch(self.k_met.accumulate_metrics, dim=B, device=self.device,
-                      inputs=[self.model_data, self.S(0.0), a.data, self._obs_sweep, self._obs, self._lam],
-                      outputs=[acc])
+            wp.launch(
+                self.k_met.accumulate_metrics,
+                dim=B,
+                device=self.device,
+                inputs=[self.model_data, self.S(0.0), a.data, self._obs_sweep, self._obs, self._lam],
+                outputs=[acc],
+            )
             rec.record(ri, o, self._node_world(a, o) if record_nodes is not None else None)
             stop = _stop_after_records is not None and ri + 1 >= _stop_after_records
             if ck is not None and (stop or (ri + 1) % checkpoint_every == 0 or (ri + 1 == T and keep_checkpoint)):
                 st = a.numpy()
-                ck.append({**{f"rec:{k}": v for k, v in rec.chunk(since).items()},
-                           **{f"state:{f}": st[f] for f in STATE_FIELDS}, "step": np.array(step),
-                           "next_record": np.array(ri + 1), "peak": np.maximum(peak, self._peak_lambda(acc))})
+                ck.append(
+                    {
+                        **{f"rec:{k}": v for k, v in rec.chunk(since).items()},
+                        **{f"state:{f}": st[f] for f in STATE_FIELDS},
+                        "step": np.array(step),
+                        "next_record": np.array(ri + 1),
+                        "peak": np.maximum(peak, self._peak_lambda(acc)),
+                    }
+                )
                 since = rec.lengths()
             if stop:
                 raise RunInterrupted(f"stopped after {ri + 1} records (test hook)")
@@ -495,11 +611,19 @@ class Simulator:
             from .model import chord_at
 
             A = self.model.arrays
-            node_chord = chord_at(self.scene["wing.chord.shape"], A["chord_max"], A["span"],
-                                  self.model.node_positions())[record_nodes]
+            node_chord = chord_at(
+                self.scene["wing.chord.shape"], A["chord_max"], A["span"], self.model.node_positions()
+            )[record_nodes]
             lead_r = A["leading_edge_radius"][record_nodes]
-        res = rec.result(scene=self.scene, model=self.model, status=a.status.numpy().copy(), peak_internal_torque=peak,
-                         wall_time=_time.perf_counter() - t0, node_chord=node_chord, leading_edge_radius=lead_r)
+        res = rec.result(
+            scene=self.scene,
+            model=self.model,
+            status=a.status.numpy().copy(),
+            peak_internal_torque=peak,
+            wall_time=_time.perf_counter() - t0,
+            node_chord=node_chord,
+            leading_edge_radius=lead_r,
+        )
         if ck is not None and not keep_checkpoint:
             ck.remove()
         return res
@@ -507,13 +631,17 @@ class Simulator:
     @staticmethod
     def _peak_lambda(acc) -> np.ndarray:
         """[B, 3] running maxima of |Lambda_s, n, a| from the device accumulator."""
-        return np.stack([acc.peak_torsion_torque.numpy(), acc.peak_bending_n_torque.numpy(),
-                         acc.peak_bending_a_torque.numpy()], axis=1).astype(np.float64)
+        return np.stack(
+            [acc.peak_torsion_torque.numpy(), acc.peak_bending_n_torque.numpy(), acc.peak_bending_a_torque.numpy()],
+            axis=1,
+        ).astype(np.float64)
 
 
 def _struct_numpy(struct) -> dict[str, np.ndarray]:
     """Host copies of every array field of a wp.struct instance, by name."""
-    return {name: getattr(struct, name).numpy() for name, var in struct._cls.vars.items() if isinstance(var.type, wp.array)}
+    return {
+        name: getattr(struct, name).numpy() for name, var in struct._cls.vars.items() if isinstance(var.type, wp.array)
+    }
 
 
 def _flag_nonfinite_metrics(status: np.ndarray, acc: np.ndarray, nsteps: int) -> np.ndarray:

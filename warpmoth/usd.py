@@ -79,8 +79,14 @@ def _colormap(v, lo, hi):
     return np.where(x < 0, white + (blue - white) * (-x), white + (red - white) * x)
 
 
-def export_usd(result, path, fps: float | None = None, chord_points: int = 5, spacing: float | None = None,
-               color_by: str | None = "torsion_torque") -> Path:
+def export_usd(
+    result,
+    path,
+    fps: float | None = None,
+    chord_points: int = 5,
+    spacing: float | None = None,
+    color_by: str | None = "torsion_torque",
+) -> Path:
     """Write ``result`` (a Result recorded with ``record_nodes``) as a USD stage (.usd, .usda or .usdc)."""
     Gf, Sdf, Usd, UsdGeom, Vt = _pxr()
     if result.node_R is None:
@@ -115,11 +121,18 @@ def export_usd(result, path, fps: float | None = None, chord_points: int = 5, sp
     stage.SetDefaultPrim(world.GetPrim())
     lam_s = result.node_lambda[..., 3]  # torsion torque [T, K, 2, N]
     lo, hi = float(lam_s.min()), float(lam_s.max())
-    layer_data = {"warpmoth:scene": sc.name, "warpmoth:instances": Vt.IntArray([int(i) for i in inst]),
-                  "warpmoth:fps": float(fps)}
+    layer_data = {
+        "warpmoth:scene": sc.name,
+        "warpmoth:instances": Vt.IntArray([int(i) for i in inst]),
+        "warpmoth:fps": float(fps),
+    }
     if color_by:
-        layer_data.update({"warpmoth:colorQuantity": "internal torsion torque Lambda_s (N m), blue-white-red",
-                           "warpmoth:colorRange": Vt.DoubleArray([lo, hi])})
+        layer_data.update(
+            {
+                "warpmoth:colorQuantity": "internal torsion torque Lambda_s (N m), blue-white-red",
+                "warpmoth:colorRange": Vt.DoubleArray([lo, hi]),
+            }
+        )
     stage.GetRootLayer().customLayerData = layer_data
     f_world = np.einsum("tkwij,tkwj->tkwi", result.node_R[:, :, :, 0], result.node_lambda[:, :, :, 0, :3])  # F_j force
     fmax = float(np.linalg.norm(f_world, axis=-1).max())
@@ -167,8 +180,9 @@ def export_usd(result, path, fps: float | None = None, chord_points: int = 5, sp
             arrow.SetWidthsInterpolation(UsdGeom.Tokens.constant)
             arrow.CreateDisplayColorPrimvar(UsdGeom.Tokens.constant).Set(Vt.Vec3fArray([Gf.Vec3f(0.1, 0.6, 0.1)]))
             apts_attr, aext_attr = arrow.CreatePointsAttr(), arrow.CreateExtentAttr()
-            surf = wing_surface_points(result.node_R[:, k, w], result.node_p[:, k, w], result.node_chord[k], SIDES[w],
-                                       chord_points)  # [T, N, M, 3]
+            surf = wing_surface_points(
+                result.node_R[:, k, w], result.node_p[:, k, w], result.node_chord[k], SIDES[w], chord_points
+            )  # [T, N, M, 3]
             for t in range(T):
                 c = Usd.TimeCode(float(codes[t, k]))
                 P = surf[t].reshape(-1, 3).astype(np.float32)
@@ -177,11 +191,17 @@ def export_usd(result, path, fps: float | None = None, chord_points: int = 5, sp
                 le = result.node_p[t, k, w].astype(np.float32)
                 cpts_attr.Set(Vt.Vec3fArray.FromNumpy(le), c)
                 r = float(max(result.leading_edge_radius[k], 1e-4))
-                cext_attr.Set(Vt.Vec3fArray([Gf.Vec3f(*map(float, le.min(0) - r)), Gf.Vec3f(*map(float, le.max(0) + r))]), c)
+                cext_attr.Set(
+                    Vt.Vec3fArray([Gf.Vec3f(*map(float, le.min(0) - r)), Gf.Vec3f(*map(float, le.max(0) + r))]), c
+                )
                 ap = np.stack([le[0], le[0] + rscale * f_world[t, k, w]]).astype(np.float32)
                 apts_attr.Set(Vt.Vec3fArray.FromNumpy(ap), c)
-                aext_attr.Set(Vt.Vec3fArray([Gf.Vec3f(*map(float, ap.min(0) - span / 200)),
-                                             Gf.Vec3f(*map(float, ap.max(0) + span / 200))]), c)
+                aext_attr.Set(
+                    Vt.Vec3fArray(
+                        [Gf.Vec3f(*map(float, ap.min(0) - span / 200)), Gf.Vec3f(*map(float, ap.max(0) + span / 200))]
+                    ),
+                    c,
+                )
                 if col is not None:
                     rgb = np.repeat(_colormap(lam_s[t, k, w], lo, hi), chord_points, axis=0).astype(np.float32)
                     col.Set(Vt.Vec3fArray.FromNumpy(rgb), c)
@@ -197,8 +217,9 @@ def validate_stage(path) -> list[str]:
     reg = UsdValidation.ValidationRegistry()
     ctx = UsdValidation.ValidationContext(reg.GetOrLoadAllValidators())
     errors = ctx.Validate(stage)
-    return [f"{e.GetName()}: {e.GetMessage()}" for e in errors
-            if e.GetType() in (UsdValidation.ValidationErrorType.Error,)]
+    return [
+        f"{e.GetName()}: {e.GetMessage()}" for e in errors if e.GetType() in (UsdValidation.ValidationErrorType.Error,)
+    ]
 
 
 def preview(path, frame: float, out, elev: float = 25.0, azim: float = -60.0) -> Path:
@@ -215,8 +236,10 @@ def preview(path, frame: float, out, elev: float = 25.0, azim: float = -60.0) ->
         raise SceneError(f"preview: cannot open USD stage '{path}'")
     tc = Usd.TimeCode(float(frame))
     if not (stage.GetStartTimeCode() <= frame <= stage.GetEndTimeCode()):
-        raise SceneError(f"frame = {frame}: must be within the stage's time codes "
-                         f"[{stage.GetStartTimeCode()}, {stage.GetEndTimeCode()}]")
+        raise SceneError(
+            f"frame = {frame}: must be within the stage's time codes "
+            f"[{stage.GetStartTimeCode()}, {stage.GetEndTimeCode()}]"
+        )
     cache = UsdGeom.XformCache(tc)
     fig = plt.figure(figsize=(7, 6), dpi=120)
     ax = fig.add_subplot(projection="3d")
@@ -234,13 +257,14 @@ def preview(path, frame: float, out, elev: float = 25.0, azim: float = -60.0) ->
         cols = None if cols is None else np.array(cols)
         faces, fc, o = [], [], 0
         for n in counts:
-            f = idx[o:o + n]
+            f = idx[o : o + n]
             faces.append(pts[f])
             if cols is not None:
                 fc.append(cols[f].mean(0) if len(cols) == len(pts) else cols[0])
             o += n
-        pc = Poly3DCollection(faces, facecolors=fc if fc else (0.6, 0.6, 0.8), edgecolors=(0, 0, 0, 0.25),
-                              linewidths=0.3)
+        pc = Poly3DCollection(
+            faces, facecolors=fc if fc else (0.6, 0.6, 0.8), edgecolors=(0, 0, 0, 0.25), linewidths=0.3
+        )
         ax.add_collection3d(pc)
         allp.append(pts)
     allp = np.concatenate(allp)
