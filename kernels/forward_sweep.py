@@ -134,14 +134,15 @@ def forward_sweep(S):
         return Ry * mat33(zero, one, zero, one, zero, zero, zero, zero, -one)
 
     @wp.func
-    def joint_pose(model: Model, b: int, w: int, r: S):
-        """^o g_j(r_j) of eq (1): mount rotation times rotation r about the joint axis a_j, root position P_j."""
+    def joint_pose(stroke_plane: S, root_position: vec3, w: int, r: S):
+        """^o g_j(r_j) of eq (1): mount rotation times rotation r about the joint axis a_j, root position P_j (the
+        right wing's root, mirrored for the left).  (Values, not the Model struct: a struct argument of a wp.func is
+        copied by value.)"""
         mirror = one
         if w == 1:
             mirror = -one
-        R = wing_mount(w, model.stroke_plane[b]) * sp.rot_axis(2, r)
-        P0 = model.root_position[b]
-        P = vec3(P0[0], mirror * P0[1], P0[2])
+        R = wing_mount(w, stroke_plane) * sp.rot_axis(2, r)
+        P = vec3(root_position[0], mirror * root_position[1], root_position[2])
         return R, P
 
     @wp.kernel(module=MOD)
@@ -169,7 +170,7 @@ def forward_sweep(S):
             side = one
         # --- joint, eqs (1)-(4)
         rl = harmonic_law(model.flap[b], omega, t)
-        R_oj, P_oj = joint_pose(model, b, w, rl[0])
+        R_oj, P_oj = joint_pose(model.stroke_plane[b], model.root_position[b], w, rl[0])
         Az = sp.join(vec3(zero, zero, zero), vec3(zero, zero, one))
         eta_j = sp.twist_to_child(R_oj, P_oj, state.eta[b]) + rl[1] * Az
         zeta_j = sp.ad(eta_j, rl[1] * Az) + rl[2] * Az

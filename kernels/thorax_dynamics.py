@@ -34,10 +34,9 @@ def thorax_dynamics(S):
     zero = S(0.0)
 
     @wp.func
-    def thorax_inertia(model: Model, b: int) -> mat66:
-        """6x6 inertia (8) of the solid ellipsoid S0 about its centre: I = m/5 diag(b2+c2, a2+c2, a2+b2)."""
-        m = model.thorax_mass[b]
-        ax = model.thorax_semi_axes[b]
+    def thorax_inertia(m: S, ax: vec3) -> mat66:
+        """6x6 inertia (8) of the solid ellipsoid S0 (mass m, semi-axes ax) about its centre:
+        I = m/5 diag(b2+c2, a2+c2, a2+b2)."""
         a2 = ax[0] * ax[0]
         b2 = ax[1] * ax[1]
         c2 = ax[2] * ax[2]
@@ -46,13 +45,13 @@ def thorax_dynamics(S):
         return sp.rigid_inertia(m, vec3(zero, zero, zero), I)
 
     @wp.func
-    def assemble_thorax(model: Model, b: int, q: vec4, eta: vec6, sweep: SweepOutput):
-        """M0+ (11) and F0+ (12) with F_gyr,o (9) = -ad*_eta(M_o eta) and gravity F_ext,o = M_o (R^T g, 0)."""
-        Mo = thorax_inertia(model, b)
+    def assemble_thorax(Mo: mat66, g: vec3, q: vec4, eta: vec6, Mp0: mat66, Mp1: mat66, Fp0: vec6, Fp1: vec6):
+        """M0+ (11) and F0+ (12) with F_gyr,o (9) = -ad*_eta(M_o eta) and gravity F_ext,o = M_o (R^T g, 0); Mp, Fp are
+        the two wings' terms of the sweep (values, not structs: a struct argument of a wp.func is copied)."""
         R = sp.quat_to_rot(q)
-        F_ext = Mo * sp.join(wp.transpose(R) * model.gravity[b], vec3(zero, zero, zero))
+        F_ext = Mo * sp.join(wp.transpose(R) * g, vec3(zero, zero, zero))
         F_gyr = -sp.coad(eta, Mo * eta)
-        return Mo + sweep.M_plus[b, 0] + sweep.M_plus[b, 1], F_ext - F_gyr + sweep.F_plus[b, 0] + sweep.F_plus[b, 1]
+        return Mo + Mp0 + Mp1, F_ext - F_gyr + Fp0 + Fp1
 
     @wp.func
     def thorax_acceleration(M0p: mat66, F0p: vec6, mode: int) -> vec6:
@@ -84,7 +83,10 @@ def thorax_dynamics(S):
         h = model.dt[b]
         q = ys.q[b]
         eta = ys.eta[b]
-        M0p, F0p = assemble_thorax(model, b, q, eta, sweep)
+        Mo = thorax_inertia(model.thorax_mass[b], model.thorax_semi_axes[b])
+        M0p, F0p = assemble_thorax(
+            Mo, model.gravity[b], q, eta, sweep.M_plus[b, 0], sweep.M_plus[b, 1], sweep.F_plus[b, 0], sweep.F_plus[b, 1]
+        )
         ed = thorax_acceleration(M0p, F0p, model.mode)
         pd, qd = state_rate(q, eta)
         k_out.p[b] = pd
@@ -126,7 +128,10 @@ def thorax_dynamics(S):
             return
         q = ys.q[b]
         eta = ys.eta[b]
-        M0p, F0p = assemble_thorax(model, b, q, eta, sweep)
+        Mo = thorax_inertia(model.thorax_mass[b], model.thorax_semi_axes[b])
+        M0p, F0p = assemble_thorax(
+            Mo, model.gravity[b], q, eta, sweep.M_plus[b, 0], sweep.M_plus[b, 1], sweep.F_plus[b, 0], sweep.F_plus[b, 1]
+        )
         ed = thorax_acceleration(M0p, F0p, model.mode)
         pd, qd = state_rate(q, eta)
         s6 = h / S(6.0)
@@ -173,7 +178,10 @@ def thorax_dynamics(S):
         b = wp.tid()
         q = state.q[b]
         eta = state.eta[b]
-        M0p, F0p = assemble_thorax(model, b, q, eta, sweep)
+        Mo = thorax_inertia(model.thorax_mass[b], model.thorax_semi_axes[b])
+        M0p, F0p = assemble_thorax(
+            Mo, model.gravity[b], q, eta, sweep.M_plus[b, 0], sweep.M_plus[b, 1], sweep.F_plus[b, 0], sweep.F_plus[b, 1]
+        )
         ed = thorax_acceleration(M0p, F0p, mode)
         if mode == MODE_PRESCRIBED:
             ed = prescribed[b]
@@ -181,14 +189,13 @@ def thorax_dynamics(S):
         out.tether_wrench[b] = M0p * ed - F0p  # wrench the support exerts on the thorax (thorax frame); ~0 free
         R = sp.quat_to_rot(q)
         p = state.p[b]
-        Mo = thorax_inertia(model, b)
         Htot = sp.wrench_to_parent(R, p, Mo * eta)
         Hfluid = vec6()
         mt = model.thorax_mass[b]
         first = mt * p
         rl = fsw.harmonic_law(model.flap[b], model.omega[b], state.t[b])
         for w in range(2):
-            R_oj, P_oj = fsw.joint_pose(model, b, w, rl[0])
+            R_oj, P_oj = fsw.joint_pose(model.stroke_plane[b], model.root_position[b], w, rl[0])
             edj = sp.twist_to_child(R_oj, P_oj, ed) + sweep.zeta_root[b, w]
             Fj = sweep.M_root[b, w] * edj + sweep.B_root[b, w]
             out.joint_acceleration[b, w] = edj
@@ -225,7 +232,7 @@ def thorax_dynamics(S):
         M0+ eta_o = -sum_j (H_j + H_fluid,j)(0) with the sweep run at eta_o = 0 zeroes it exactly (in vacuum: the total
         momentum)."""
         b = wp.tid()
-        M0p = thorax_inertia(model, b) + sweep.M_plus[b, 0] + sweep.M_plus[b, 1]
+        M0p = thorax_inertia(model.thorax_mass[b], model.thorax_semi_axes[b]) + sweep.M_plus[b, 0] + sweep.M_plus[b, 1]
         eta_out[b] = -sp.spd_solve6(
             M0p, sweep.momentum[b, 0] + sweep.momentum[b, 1] + sweep.fluid_impulse[b, 0] + sweep.fluid_impulse[b, 1]
         )

@@ -12,7 +12,8 @@ import pytest
 import warpmoth
 
 REF = Path(__file__).parent / "data" / "device_reference.npz"
-NAMES = ("position", "twist", "joint_torque", "momentum", "impulse", "internal_wrench", "aero_force", "tether_wrench")
+# (tether_wrench is round-off in free flight, so it has no scale of its own to compare against)
+NAMES = ("position", "twist", "joint_torque", "momentum", "impulse", "internal_wrench", "aero_force", "reaction_wrench")
 
 
 def _designs(B=8, seed=0):
@@ -44,9 +45,9 @@ def test_device_equals_cpu_reference(device):
     out = _run(device)
     ref = _reference()
     assert (out["status"] == 0).all()
-    for n in NAMES:
-        scale = np.abs(ref[n]).max()
-        assert np.abs(out[n] - ref[n]).max() <= 1e-12 * scale, n
+    rel = {n: float(np.abs(out[n] - ref[n]).max() / np.abs(ref[n]).max()) for n in NAMES}
+    print(f"{device} vs CPU reference, max relative difference: {rel}")
+    assert max(rel.values()) <= 1e-12, rel
 
 
 def test_stored_reference_is_current():
