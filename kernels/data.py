@@ -154,7 +154,7 @@ def device_types(S):
             # every sweep [B, 2]
             "M_plus": a2(dtype=mat66),  # M_j transported to the thorax frame (11)
             "F_plus": a2(dtype=vec6),  # wing terms of F0+ (12), thorax frame
-            "node_speed_max": a2(dtype=S),  # max over the nodes of |V| and |Omega| (divergence check)
+            "node_speed_sq_max": a2(dtype=S),  # max over the nodes of |V|^2 and |Omega|^2 (divergence check)
             # observation sweeps only (store_nodes = 1) [B, 2]
             "M_root": a2(dtype=mat66),  # M_j (24), frame j
             "B_root": a2(dtype=vec6),  # F_gyr,j - F_ext,j (26) - (25), frame j

@@ -38,7 +38,6 @@ def forward_sweep(S):
     zero = S(0.0)
     one = S(1.0)
     half = S(0.5)
-    big = S(float("inf"))
 
     @wp.func
     def harmonic_law(law: HarmonicLaw, w: S, t: S) -> vec3:
@@ -216,7 +215,7 @@ def forward_sweep(S):
         p_rot = zero
         mass = zero
         first = vec3(zero, zero, zero)
-        speed = zero  # max over the nodes of |V| and |Omega| (divergence check of every mode, tethered included)
+        speed2 = zero  # max over the nodes of |V|^2 and |Omega|^2 (divergence check of every mode, tethered included)
         for i in range(n_nodes):
             x = S(float(i)) * dX
             if i > 0:
@@ -243,9 +242,9 @@ def forward_sweep(S):
                     # torsion alone: the two half rotations about s are one exp(q_x A_s) (same one-parameter subgroup)
                     GR, eta, zeta = elementary_rotation(GR, eta, zeta, 0, px * hx[0], px * hx[1], px * hx[2])
                 Gp, eta, zeta = elementary_translation(GR, Gp, eta, zeta, half * dX)
-            speed = wp.max(speed, wp.max(wp.length(sp.lin(eta)), wp.length(sp.ang(eta))))
-            if not wp.isfinite(wp.length(eta)):
-                speed = big
+            v2 = wp.max(wp.length_sq(sp.lin(eta)), wp.length_sq(sp.ang(eta)))
+            if v2 > speed2 or not wp.isfinite(v2):  # a NaN/inf is kept (isfinite: no reliance on NaN comparisons)
+                speed2 = v2
             weight = dX
             if i == 0 or i == n_nodes - 1:
                 weight = half * dX
@@ -292,7 +291,7 @@ def forward_sweep(S):
                 out.node_M[b, w, i] = Mu
         # --- transport to the thorax frame, eqs (11)-(12)
         out.M_plus[b, w] = sp.congruence_pose(R_oj, P_oj, Mj)
-        out.node_speed_max[b, w] = speed
+        out.node_speed_sq_max[b, w] = speed2
         out.F_plus[b, w] = sp.wrench_to_parent(R_oj, P_oj, -Bsum - Mj * zeta_j)
         if store_nodes == 1:
             out.M_root[b, w] = Mj

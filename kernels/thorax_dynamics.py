@@ -144,7 +144,10 @@ def thorax_dynamics(S):
         ok = ok and wp.isfinite(wp.length(sweep.F_plus[b, 0])) and wp.isfinite(wp.length(sweep.F_plus[b, 1]))
         if ok:
             ok = wp.length(en) < S(DIVERGENCE_TWIST) and wp.length(pn) < S(DIVERGENCE_POSITION) and qnorm > S(0.5)
-            ok = ok and wp.max(sweep.node_speed_max[b, 0], sweep.node_speed_max[b, 1]) < S(DIVERGENCE_TWIST)
+            s0 = sweep.node_speed_sq_max[b, 0]
+            s1 = sweep.node_speed_sq_max[b, 1]
+            ok = ok and wp.isfinite(s0) and wp.isfinite(s1)
+            ok = ok and s0 < S(DIVERGENCE_TWIST * DIVERGENCE_TWIST) and s1 < S(DIVERGENCE_TWIST * DIVERGENCE_TWIST)
         if ok:
             state_out.p[b] = pn
             state_out.q[b] = qn / qnorm
