@@ -47,6 +47,7 @@ def main():
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--out", default=".")
     ap.add_argument("--precisions", default="float32,float64")
+    ap.add_argument("--backward", default="on,off", help="which adjoint settings to measure: on, off or on,off")
     a = ap.parse_args()
     import warp as wp
 
@@ -59,7 +60,7 @@ def main():
         "runs": [],
     }
     for prec in a.precisions.split(","):
-        for backward in (True, False):
+        for backward in [b == "on" for b in a.backward.split(",")]:
             r = measure(a.device, prec, backward)
             info["runs"].append(r)
             print(json.dumps(r), flush=True)

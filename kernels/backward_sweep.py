@@ -30,7 +30,7 @@ from .spatial import kernel_module, spatial
 @functools.lru_cache(maxsize=None)
 def backward_sweep(S):
     sp = spatial(S)
-    MOD = kernel_module(S)
+    MOD = kernel_module(S, "observe")
     aero = aerodynamics(S)
     D = device_types(S)
     Model, SweepOutput, Observation, InternalWrench = D.Model, D.SweepOutput, D.Observation, D.InternalWrench

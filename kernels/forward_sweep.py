@@ -28,7 +28,7 @@ from .spatial import kernel_module, spatial
 @functools.lru_cache(maxsize=None)
 def forward_sweep(S):
     sp = spatial(S)
-    MOD = kernel_module(S)
+    MOD = kernel_module(S, "sweep")
     aero = aerodynamics(S)
     D = device_types(S)
     Model, ThoraxState, SweepOutput, HarmonicLaw = D.Model, D.ThoraxState, D.SweepOutput, D.HarmonicLaw

@@ -17,7 +17,7 @@ from .spatial import kernel_module, spatial
 @functools.lru_cache(maxsize=None)
 def metrics(S):
     sp = spatial(S)
-    MOD = kernel_module(S)
+    MOD = kernel_module(S, "observe")
     vec3 = sp.vec3
     zero = S(0.0)
     D = device_types(S)

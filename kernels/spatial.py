@@ -17,14 +17,25 @@ import types
 
 import warp as wp
 
+MODULE_PARTS = ("sweep", "thorax", "observe")  # forward_sweep.py | thorax_dynamics.py | backward_sweep.py + metrics.py
 
-def kernel_module(S):
-    """The one Warp module holding every forward warpmoth kernel of scalar type S (one compile per precision and
-    device).  Its adjoints are not compiled (``enable_backward = False``): nothing differentiates the forward path,
-    and skipping them cuts the cold start; a differentiable build gets a module of its own."""
-    mod = wp.get_module(f"warpmoth_kernels_{S.__name__}")
+
+def kernel_module(S, part: str):
+    """The Warp module holding one part of warpmoth's forward kernels of scalar type S (one compile per precision,
+    part and device; the parts compile in parallel, see :func:`load_kernels`).  Adjoints are not compiled
+    (``enable_backward = False``): nothing differentiates the forward path, and skipping them cuts the cold start; a
+    differentiable build gets modules of its own."""
+    if part not in MODULE_PARTS:
+        raise ValueError(f"part = {part!r}: one of {MODULE_PARTS}")
+    mod = wp.get_module(f"warpmoth_{part}_{S.__name__}")
     mod.options["enable_backward"] = os.environ.get("WARPMOTH_ENABLE_BACKWARD") == "1"  # 1: only to measure its cost
     return mod
+
+
+def load_kernels(S, device):
+    """Compile (or load from the kernel cache) every part of the forward kernels of scalar type S on ``device``, the
+    parts in parallel (NVRTC / clang in worker threads)."""
+    wp.force_load(device=device, modules=[kernel_module(S, p) for p in MODULE_PARTS], max_workers=len(MODULE_PARTS))
 
 
 def scalar_types(S):

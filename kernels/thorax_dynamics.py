@@ -19,7 +19,7 @@ DIVERGENCE_POSITION = 1.0e6  # |p_o| beyond this (m) flags an instance as diverg
 @functools.lru_cache(maxsize=None)
 def thorax_dynamics(S):
     sp = spatial(S)
-    MOD = kernel_module(S)
+    MOD = kernel_module(S, "thorax")
     fsw = forward_sweep(S)
     D = device_types(S)
     Model, ThoraxState, StageRates, SweepOutput, Observation = (

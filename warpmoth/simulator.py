@@ -28,6 +28,7 @@ from .errors import DeviceError
 from .kernels import backward_sweep, forward_sweep, scalar_types, thorax_dynamics
 from .kernels.data import Mode, device_types
 from .kernels.metrics import metrics
+from .kernels.spatial import load_kernels
 from .model import Model
 from .recorder import Recorder
 from .result import Result, period_weights_from_steps  # noqa: F401  (Result re-exported)
@@ -190,6 +191,7 @@ class Simulator:
         self.k_met = metrics(S)
         D = self.types = device_types(S)
         dev = self.device
+        load_kernels(S, dev)  # the kernel modules compile in parallel on first use
         self.model_data = self.model.device(S, dev)  # kernels/data.py Model: one named array per parameter
         # step buffers: the sweeps of the 4 RK4 stages (no node storage), the stage states y2..y4, the rates k1..k3
         self._sweeps = [allocate(D.SweepOutput, dev, B, 1) for _ in range(4)]
