@@ -31,7 +31,8 @@ def test_closure_root_wrench_equals_F_j_of_eq22(hawkmoth):
             scale = np.abs(Fj).max()
             assert scale > 1e-6
             np.testing.assert_allclose(lam0, Fj, atol=tol * scale)
-            np.testing.assert_array_equal(o["internal_wrench"][0, :, -1], 0.0)  # (23)
+            np.testing.assert_array_equal(o["internal_wrench"][0, :, -1], 0.0)  # (23), the kernel's literal; computed
+            # checks of Lambda(l) = 0: tests/test_outputs.py (integrated outboard load, extrapolation to the tip)
 
 
 def test_static_wing_in_gravity_matches_closed_form(hawkmoth):
