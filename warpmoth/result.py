@@ -135,9 +135,8 @@ class Result:
         return cls(scene=scene, steps_per_period=spp, params=params, frequency=np.asarray(f, dtype=np.float64), **kw)
 
     def period_weights(self) -> np.ndarray:
-        """[T, B] quadrature weights of the mean over the whole flapping periods after the first, [1/f, n/f]
-        (all whole periods if n < 2): composite Simpson on the uniform records (trapezoid for an odd count of
-        intervals), so the mean is exact to the records' accuracy for smooth, also non-periodic, signals."""
+        """[T, B] quadrature weights of the mean over the whole flapping periods after the first, [1/f, n/f] (all
+        whole periods if n < 2, the whole run if shorter than a period): see :func:`period_weights_from_steps`."""
         w = period_weights_from_steps(list(self.record_steps), self.steps_per_period)
         return np.broadcast_to(w[:, None], self.time.shape)
 
@@ -215,18 +214,46 @@ def flag_nonfinite_records(res: Result):
         res.status[b] = max(1, int(res.record_steps[int(np.argmax(bad[:, b]))]))
 
 
+def mean_window(last_step: int, steps_per_period: int) -> tuple[int, int]:
+    """The steps [a, b] a period mean averages over: the whole periods after the first, [T, nT] (n >= 2); all whole
+    periods [0, T] if n = 1; the whole run [0, last_step] if it is shorter than one period (then not a period mean)."""
+    n = last_step // steps_per_period
+    if n >= 2:
+        return steps_per_period, n * steps_per_period
+    if n == 1:
+        return 0, steps_per_period
+    return 0, last_step
+
+
 def period_weights_from_steps(rec_steps, steps_per_period: int) -> np.ndarray:
-    """Quadrature weights of the records for the mean over the whole periods after the first (as Result.period_weights,
-    from the integer step numbers): composite Simpson, trapezoid for an odd number of intervals."""
-    steps = np.asarray(rec_steps)
-    n = steps[-1] // steps_per_period
-    start = steps_per_period if n >= 2 else 0
-    idx = np.nonzero((steps >= start) & (steps <= n * steps_per_period))[0]
+    """Quadrature weights of the records (integer step numbers) for the mean over :func:`mean_window`.  The records
+    must include the window's ends (``Simulator`` always records the period boundaries).  Uniformly spaced records in
+    the window: composite Simpson for an even number of intervals (fourth order), trapezoid for an odd one (second
+    order, spectrally accurate for periodic signals over whole periods); non-uniform records (a ``record_every`` that
+    does not divide the period): trapezoid on the actual spacing (second order)."""
+    steps = np.asarray(rec_steps, dtype=np.int64)
+    a, b = mean_window(int(steps[-1]), steps_per_period)
+    idx = np.nonzero((steps >= a) & (steps <= b))[0]
     w = np.zeros(len(steps))
+    if len(idx) == 0 or steps[idx[0]] != a or steps[idx[-1]] != b:
+        raise ValueError(f"records {steps[idx].tolist()[:5]}...: must include the mean window's ends {a} and {b}")
     m = len(idx) - 1
     if m < 1:
         w[idx] = 1.0
         return w
+    d = np.diff(steps[idx]).astype(np.float64)
+    if np.all(d == d[0]):
+        ww = np.ones(m + 1)
+        if m % 2 == 0:
+            ww[1:-1:2], ww[2:-1:2] = 4.0, 2.0
+        else:
+            ww[0] = ww[-1] = 0.5
+    else:
+        ww = np.zeros(m + 1)
+        ww[:-1] += 0.5 * d
+        ww[1:] += 0.5 * d
+    w[idx] = ww
+    return w
     ww = np.ones(m + 1)
     if m % 2 == 0:
         ww[1:-1:2], ww[2:-1:2] = 4.0, 2.0

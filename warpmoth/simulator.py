@@ -426,9 +426,10 @@ class Simulator:
         nsteps = int(round(periods * self.model.steps_per_period))
         if nsteps < 1:
             raise SceneError(f"periods = {periods}: fewer than one time step")
-        rec_steps = list(range(0, nsteps + 1, record_every))
-        if rec_steps[-1] != nsteps:
-            rec_steps.append(nsteps)
+        spp = self.model.steps_per_period
+        # every record_every-th step, the last step and the period boundaries (the ends of the mean window must be
+        # records, also when record_every does not divide the period)
+        rec_steps = sorted(set(range(0, nsteps + 1, record_every)) | {nsteps} | set(range(0, nsteps + 1, spp)))
         return nsteps, rec_steps
 
     def node_kinematics(self, state: State, prescribed_acceleration=None) -> dict[str, np.ndarray]:
