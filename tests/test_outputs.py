@@ -4,16 +4,20 @@ computation path), never against the code's own output:
 - ``Result.tether_wrench``: static weight support with zero moment about a centre of mass computed from the geometry;
   dH/dt = tether + aerodynamic + gravity wrench pointwise and in the period mean (tethered, prescribed); ~0 in free
   flight.
-- powers: sign of the aerodynamic power (drag does negative work), energy balance of the period means, the three parts of
+- powers: sign of the aerodynamic power (drag does negative work), energy balance of the period means, the three
+  parts of
   the actuation power separately, scan metrics (``run_designs``) = ``Simulator.run`` summaries.
 - ``period_weights_from_steps`` / ``Result.period_mean``: analytic means of trigonometric, linear and cubic signals.
-- flat-plate added mass: closed forms about the mid-chord and the leading edge, through the kernel function and through a
+- flat-plate added mass: closed forms about the mid-chord and the leading edge, through the kernel function and
+  through a
   whole pitching wing.
 - divergence flags at the analytically known step, for the twist and the position bounds, in a mixed batch.
-- internal wrench Lambda(X): a host-side integration of the outboard loads at every node, and Lambda -> 0 at the free tip
+- internal wrench Lambda(X): a host-side integration of the outboard loads at every node, and Lambda -> 0 at the free
+  tip
   at the order of the quadrature.
 
-Scenes set every key the checks depend on (thorax mode, coefficient fits, C_rot, zero-momentum start) explicitly, so that
+Scenes set every key the checks depend on (thorax mode, coefficient fits, C_rot, zero-momentum start) explicitly, so
+that
 changes of the defaults do not change what is tested.
 """
 
@@ -100,7 +104,8 @@ def _com_straight_rigid_wings(sc):
 
 
 def test_tether_holds_the_weight_with_zero_moment_about_the_centre_of_mass(hawkmoth):
-    """Air off, no flapping, no torsion, tethered, thorax rotated and displaced, wings at a flap offset, pitched and on a
+    """Air off, no flapping, no torsion, tethered, thorax rotated and displaced, wings at a flap offset, pitched and
+    on a
     tilted stroke plane: the holding wrench (thorax axes, about the thorax origin) is the weight reversed, pointing up
     in the world with magnitude m_total g, and its moment about the centre of mass is zero.  Statics of a rigid body:
     an identity, so round-off tolerances (1e-13 relative)."""
@@ -235,7 +240,8 @@ def _energy_residual(r, sc):
 
 def test_aerodynamic_power_sign_and_period_energy_balance(hawkmoth):
     """Tethered flapping in still air.
-    - The stationary force's power is -1/2 rho c C_D q^3 per span at the aerodynamic centre (lift is normal to the flow):
+    - The stationary force's power is -1/2 rho c C_D q^3 per span at the aerodynamic centre (lift is normal to the
+      flow):
       negative at every record; mean_aerodynamic_power_W (power given to the air) is positive and is minus the period
       mean of Result.aero_power summed.
     - The added-mass power is -d/dt of the fluid's kinetic energy 1/2 eta_r^T M_add eta_r: zero period mean.
@@ -375,7 +381,8 @@ def _records(periods, spp, every):
 
 @pytest.mark.parametrize("periods,every", [(3, 1), (3, 2), (3, 4), (3.5, 1), (3.5, 2), (5, 4)])
 def test_period_weights_even_intervals_are_simpson(periods, every):
-    """Mean over the whole periods after the first, [T, nT] (n = floor(periods)): exact (round-off) for sin^2 (1/2) and a
+    """Mean over the whole periods after the first, [T, nT] (n = floor(periods)): exact (round-off) for sin^2 (1/2)
+    and a
     cubic (composite Simpson is exact for cubics), non-integer period counts included."""
     spp = 40
     steps = _records(periods, spp, every)
@@ -406,7 +413,8 @@ def test_period_weights_odd_intervals_are_trapezoid(periods, every):
 
 
 def test_result_period_mean_uses_the_recorded_times(hawkmoth):
-    """Result.period_weights / period_mean of a real run (3.5 periods, every 2nd step): the analytic means of sin^2 and of
+    """Result.period_weights / period_mean of a real run (3.5 periods, every 2nd step): the analytic means of sin^2
+    and of
     a cubic in the recorded time, per instance (two flapping frequencies), on [T, 3T] of each instance; fewer than two
     whole periods: the mean over all whole periods [0, T]."""
     sc = hawkmoth.with_overrides({"numerics.nodes": 8, "numerics.steps_per_period": 40, "thorax.mode": "tethered"})

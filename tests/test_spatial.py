@@ -162,7 +162,8 @@ def _compose(
 
 def test_adjoint_composition_and_inverse():
     """The kernels' Ad, Ad*, Ad_{g^-1} and congruence for poses g1, g2 = exp of random twists (scipy expm): Ad_{g1 g2} =
-    Ad_{g1} Ad_{g2} (directly for the composed pose and as a sequence of kernel calls), Ad_{g^-1} = Ad_g^-1 (kernel on the
+    Ad_{g1} Ad_{g2} (directly for the composed pose and as a sequence of kernel calls), Ad_{g^-1} = Ad_g^-1 (kernel
+    on the
     inverse pose, twist_to_child, round trips), Ad*_g = Ad_g^T, congruence Ad_{g^-1}^T M Ad_{g^-1} composes and inverts,
     and the power F . x is frame-invariant; all against Ad built from g xi^ g^-1 (numpy), to round-off."""
     rng = np.random.default_rng(3)
