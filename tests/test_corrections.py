@@ -187,7 +187,7 @@ def test_tethered_divergence_is_flagged_in_run_and_scan_metrics(hawkmoth, alpha1
     up (NaN at 1e300, node speeds ~1e10 m/s at 1e12) is flagged at step 1, in run() and in run_metrics(), reports NaN
     means (not 0 or -3e17 N "ok"), and leaves the other instance of its batch untouched."""
     sc = hawkmoth.with_overrides({"thorax.mode": "tethered", "numerics.nodes": 8, "numerics.steps_per_period": 20})
-    ok_lift = warpmoth.Simulator(sc).run(periods=2).aero_summary()["mean_lift_N"][0]
+    ok_lift = warpmoth.Simulator(sc).run(periods=2).aero_summary()["mean_lift_N"]
     sim = warpmoth.Simulator(
         sc, batch=2, params={"kinematics.torsion.alpha1": [alpha1, sc["kinematics.torsion.alpha1"]]}
     )

@@ -329,9 +329,10 @@ def test_checkpoint_survives_until_every_output_is_written(tmp_path, monkeypatch
     assert sorted(p.name for p in out.iterdir()) == ["summary.json", "trajectory.npz"]
     a, b = np.load(ref / "trajectory.npz"), np.load(out / "trajectory.npz")
     for k in a.files:
-        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+        if k != "meta:created_utc":  # the date of each run
+            np.testing.assert_array_equal(a[k], b[k], err_msg=k)
     sa, sb = json.loads((ref / "summary.json").read_text()), json.loads((out / "summary.json").read_text())
-    sa.pop("wall_time_s"), sb.pop("wall_time_s")
+    sa.pop("wall_time_s"), sb.pop("wall_time_s"), sa["metadata"].pop("created_utc"), sb["metadata"].pop("created_utc")
     assert sa == sb
 
 
@@ -370,8 +371,8 @@ def test_summary_is_strict_json_without_gravity(tmp_path):
         raise ValueError(f"non-standard JSON constant {c}")
 
     s = json.loads((out / "summary.json").read_text(), parse_constant=refuse)
-    assert s["lift_to_weight"] == [None] and s["tethered"]["lift_to_weight"] == [None]
-    assert isinstance(s["mean_lift_N"][0], float)
+    assert s["lift_to_weight"] is None and s["tethered"]["lift_to_weight"] is None  # one instance: plain values
+    assert isinstance(s["mean_lift_N"], float)
 
 
 @pytest.mark.parametrize("content", [b"", b"not a zip file at all"])

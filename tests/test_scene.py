@@ -136,6 +136,6 @@ def test_cli_scene_show_and_run(tmp_path, capsys):
         ]
     ) in (None, 0)
     summary = json.loads((outdir / "summary.json").read_text())
-    assert summary["nodes"] == 12 and summary["status"] == ["ok"] and summary["records"] == 21
+    assert summary["nodes"] == 12 and summary["status"] == "ok" and summary["records"] == 21
     traj = np.load(outdir / "trajectory.npz")
     assert traj["position"].shape == (21, 1, 3)

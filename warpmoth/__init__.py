@@ -42,7 +42,7 @@ from . import errors  # noqa: E402
 from .errors import CheckpointError, DeviceError, ScanSpecError, SceneError, WarpmothError  # noqa: E402
 from .model import Model, per_instance_keys  # noqa: E402
 from .result import Result  # noqa: E402
-from .scene import SCHEMA, Scene, builtin_scenes, load_scene, parse_override  # noqa: E402
+from .scene import SCHEMA, Scene, builtin_scenes, load_scene, load_scene_text, parse_override  # noqa: E402
 from .simulator import Observation, Simulator, State  # noqa: E402
 from .usd import export_usd  # noqa: E402  (pxr is imported only when called)
 
@@ -67,6 +67,7 @@ __all__ = [
     "errors",
     "export_usd",
     "load_scene",
+    "load_scene_text",
     "parse_override",
     "per_instance_keys",
 ]

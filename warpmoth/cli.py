@@ -91,6 +91,7 @@ if click is not None:
         checkpoints are removed only once every output is written, so the same command after an interruption resumes
         (or, if the simulation had finished, just writes the outputs)."""
         from ._io import atomic_write_text, check_not_symlink, dumps_strict
+        from .result import summary_document
         from .simulator import Simulator
 
         sc = _scene(scene_name, sets)
@@ -126,32 +127,7 @@ if click is not None:
         tres = _run_resumable(tsim, ck_t, **kw) if twin else None
         # outputs: each written atomically; results first, the USD stage last; the checkpoints go only at the end
         res.save_npz(traj_path)
-        summary = {
-            "scene": sc.name,
-            "source": sc.source,
-            "device": device,
-            "batch": batch,
-            "periods": periods,
-            "precision": sc["numerics.precision"],
-            "nodes": sc["numerics.nodes"],
-            "steps_per_period": sc["numerics.steps_per_period"],
-            **res.summary(),
-            "units": {
-                "time": "s",
-                "length": "m",
-                "torque": "N m",
-                "momentum": "kg m/s, kg m^2/s",
-                "mass": "kg",
-                "force": "N",
-                "power": "W",
-            },
-            "notes": "means over whole flapping periods after the first; lift = vertical (world z) aerodynamic "
-            "force of both wings; aerodynamic power = power given to the air; mechanical power = "
-            "flapping joints + strain field + root pitch; null = not defined (e.g. lift_to_weight "
-            "without gravity)",
-        }
-        if tres is not None:
-            summary["tethered"] = tres.aero_summary()
+        summary = summary_document(res, periods, tres)
         atomic_write_text(summary_path, dumps_strict(summary, indent=2) + "\n")
         click.echo(
             f"wrote {summary_path} and {traj_path} "

@@ -63,7 +63,16 @@ class Recorder:
             self.lists[k].extend(list(v))
 
     def result(
-        self, *, scene, model, status, peak_internal_torque, wall_time, node_chord=None, leading_edge_radius=None
+        self,
+        *,
+        scene,
+        model,
+        status,
+        peak_internal_torque,
+        wall_time,
+        node_chord=None,
+        leading_edge_radius=None,
+        provenance=None,
     ) -> Result:
         L = {k: np.stack(v) for k, v in self.lists.items() if v}
         res = Result(
@@ -81,6 +90,7 @@ class Recorder:
             internal_wrench=L.get("internal_wrench"),
             node_x=model.node_positions() if "internal_wrench" in L else None,
             wall_time=wall_time,
+            provenance=dict(provenance or {}),
         )
         flag_nonfinite_records(res)
         if self.record_nodes is not None:

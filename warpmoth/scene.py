@@ -332,6 +332,7 @@ class Scene:
     name: str = "scene"
     source: str | None = None
     notes: dict[str, str] = field(default_factory=dict)
+    overrides: dict[str, Any] = field(default_factory=dict)  # the overrides applied to the file's values, in order
 
     def __getitem__(self, key: str):
         if key not in self.values:
@@ -342,7 +343,7 @@ class Scene:
         vals = copy.deepcopy(self.values)
         for k, v in (overrides or {}).items():
             vals[k] = v
-        return Scene(_validate(vals), self.name, self.source)
+        return Scene(_validate(vals), self.name, self.source, overrides={**self.overrides, **_plain(overrides)})
 
     def as_dict(self) -> dict:
         return _unflatten(self.values)
@@ -439,4 +440,12 @@ def load_scene_text(
         raise SceneError(f"scene '{source}': not valid TOML: {e}") from None
     flat = _flatten(raw)
     flat.update(overrides or {})
-    return Scene(_validate(flat), name, source)
+    return Scene(_validate(flat), name, source, overrides=_plain(overrides))
+
+
+def _plain(overrides: dict[str, Any] | None) -> dict[str, Any]:
+    """Overrides as plain (JSON-able) Python values, as given."""
+    out = {}
+    for k, v in (overrides or {}).items():
+        out[k] = np.asarray(v).tolist() if isinstance(v, (np.ndarray, np.generic)) else copy.deepcopy(v)
+    return out

@@ -30,7 +30,7 @@ from .kernels.data import Mode, device_types
 from .kernels.metrics import metrics
 from .model import Model
 from .recorder import Recorder
-from .result import Result, period_weights_from_steps  # noqa: F401  (Result re-exported)
+from .result import Result, make_provenance, period_weights_from_steps  # noqa: F401  (Result re-exported)
 from .scene import Scene, SceneError, load_scene
 
 _initialised = False
@@ -623,6 +623,11 @@ class Simulator:
             wall_time=_time.perf_counter() - t0,
             node_chord=node_chord,
             leading_edge_radius=lead_r,
+            provenance={
+                **make_provenance(wp.get_device(self.device).alias),
+                "device_name": wp.get_device(self.device).name,
+                "run": {"periods": periods, "record_every": record_every, "batch": B, "snapshots": sorted(snap)},
+            },
         )
         if ck is not None and not keep_checkpoint:
             ck.remove()
