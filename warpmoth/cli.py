@@ -344,6 +344,25 @@ if click is not None:
 
         click.echo(f"wrote {plot_scan(store, metric, out, x=x, y=y)}")
 
+    @cli.command("scan-export")
+    @click.argument("store", type=click.Path(exists=True, file_okay=False))
+    @click.option(
+        "--out",
+        "out",
+        required=True,
+        type=click.Path(dir_okay=False),
+        help="table to write, by extension: .csv, or .parquet (needs pyarrow; units in the field metadata)",
+    )
+    def scan_export(store, out):
+        """Write the scan store STORE as a table: one row per design (design, parameters, metrics, status, done)."""
+        from .scan import export_scan
+
+        try:
+            path = export_scan(store, out)
+        except ImportError as e:
+            raise click.ClickException(str(e)) from None
+        click.echo(f"wrote {path}")
+
 
 def main(argv=None):
     if click is None:  # pragma: no cover

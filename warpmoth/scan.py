@@ -34,6 +34,7 @@ import os
 import re
 import shutil
 import tempfile
+import warnings
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -59,6 +60,25 @@ METRICS = {
     "peak_torsion_torque_Nm": "max |Lambda_s| over time, span and wings (N m)",
     "displacement_m": "thorax displacement after P periods (m)",
     "attitude_change_deg": "rotation angle between the initial and final thorax attitude (deg)",
+}
+# units of the metrics (attribute ``units`` of each metric in a store; METRICS gives their ``long_name``)
+METRIC_UNITS = {
+    "mean_lift_N": "N",
+    "lift_to_weight": "1",
+    "mean_horizontal_force_N": "N",
+    "mean_aerodynamic_power_W": "W",
+    "mean_mechanical_power_W": "W",
+    "lift_per_power_N_per_W": "N/W",
+    "peak_flapping_torque_Nm": "N m",
+    "peak_torsion_torque_Nm": "N m",
+    "displacement_m": "m",
+    "attitude_change_deg": "deg",
+}
+# the variables of a store that are not metrics (nor parameters): per-design status and bookkeeping
+FLAG_VARIABLES = {
+    "status": "0 ok; k > 0 diverged at step k; -1 parameters refused by the scene rules",
+    "done": "the design's batch is finished (metrics, status and checksum written)",
+    "checksum": "per design: sha256 of (fingerprint, design, parameters, metrics, status), first 63 bits",
 }
 STATUS_INVALID = -1  # design parameters refused by the scene rules (not simulated)
 SPEC_KEYS = {
@@ -555,9 +575,13 @@ class ScanStore:
             ) from None
 
     # ------------------------------------------------------------ create / verify
-    def create_or_open(self, spec: ScanSpec, names: list[str], values: np.ndarray, batch: int) -> int:
+    def create_or_open(
+        self, spec: ScanSpec, names: list[str], values: np.ndarray, batch: int, device: str | None = None
+    ) -> int:
         """Create the store (atomically, via a unique temporary folder renamed into place) or check an existing
-        one's spec; returns its batch size.  Call under :meth:`lock`."""
+        one's spec; returns its batch size.  Call under :meth:`lock`.  The new store's metadata are consolidated and
+        describe it (:func:`store_attributes`): ``units``/``long_name``/``warpmoth_role`` on every variable, the
+        lists of metrics, parameters and flag variables, the resolved base scene, versions, device and date."""
         fp = spec.fingerprint()
         if self.path.exists() or self.path.is_symlink():
             ds = self._open()
@@ -582,22 +606,29 @@ class ScanStore:
         data["checksum"] = ("design", np.zeros(n, dtype=np.int64))
         data["done"] = ("design", np.zeros(n, dtype=bool))
         ds = xr.Dataset(data, coords={"design": np.arange(n), **coords})
+        for k, attrs in variable_attributes(spec, names).items():
+            ds[k].attrs.update(attrs)
         ds.attrs.update(
             {
                 "warpmoth_fingerprint": fp,
                 "warpmoth_store_format": STORE_FORMAT,
                 "spec": json.dumps(spec.to_dict(), default=str),
                 "batch": batch,
-                "status_codes": "0 ok; k > 0 diverged at step k; -1 parameters refused by the scene rules",
-                "checksum": "per design: sha256 of (fingerprint, design, parameters, metrics, status)",
+                "status_codes": FLAG_VARIABLES["status"],
+                "checksum": FLAG_VARIABLES["checksum"],
                 **{f"metric:{m}": METRICS[m] for m in spec.metrics},
+                **store_attributes(spec, names, device),
             }
         )
         self.path.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.creating-", dir=self.path.parent))
         try:
             enc = {v: {"chunks": (batch,)} for v in list(data) + list(coords) + ["design"]}
-            ds.to_zarr(tmp, mode="w", encoding=enc, consolidated=False)
+            with warnings.catch_warnings():  # zarr: consolidated metadata are not (yet) part of the v3 spec
+                warnings.filterwarnings("ignore", message="Consolidated metadata", category=UserWarning)
+                # consolidated: xr.open_zarr(store) reads one metadata document, without a warning; the batches
+                # written later change no metadata (regions of existing arrays), so it stays valid
+                ds.to_zarr(tmp, mode="w", encoding=enc, consolidated=True)
             os.rename(tmp, self.path)  # under the lock, the store does not exist: no other writer can race us
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)  # our own uniquely named folder
@@ -691,6 +722,122 @@ class ScanStore:
         return self._open().load()
 
 
+def variable_attributes(spec: ScanSpec, names: list[str]) -> dict[str, dict[str, str]]:
+    """``units``, ``long_name`` and ``warpmoth_role`` (metric | parameter | status | bookkeeping | index) of every
+    variable of a store: metric units from :data:`METRIC_UNITS`, parameter units and descriptions from the scene
+    SCHEMA."""
+    from .result import param_units
+
+    out = {m: {"units": METRIC_UNITS[m], "long_name": METRICS[m], "warpmoth_role": "metric"} for m in spec.metrics}
+    for k in names:
+        out[k] = {"units": param_units(k), "long_name": SCHEMA[k].doc, "warpmoth_role": "parameter"}
+    out["status"] = {"units": "1", "long_name": "status: " + FLAG_VARIABLES["status"], "warpmoth_role": "status"}
+    for k in ("done", "checksum"):
+        out[k] = {"units": "1", "long_name": FLAG_VARIABLES[k], "warpmoth_role": "bookkeeping"}
+    out["design"] = {"units": "1", "long_name": "design index (canonical order)", "warpmoth_role": "index"}
+    return out
+
+
+def store_attributes(spec: ScanSpec, names: list[str], device: str | None) -> dict[str, Any]:
+    """The group attributes that describe a store (beside the spec, fingerprint and batch): which variables are
+    metrics / parameters / flags, the resolved base scene (TOML text), the overrides, versions, device, precision,
+    date of creation (ISO 8601 UTC) and the sampling."""
+    from .result import QUATERNION_ORDER, make_provenance
+
+    base = spec._base
+    prov = make_provenance(device or spec.device)
+    return {
+        "metrics": list(spec.metrics),
+        "parameters": list(names),
+        "flag_variables": list(FLAG_VARIABLES),
+        "sampling": spec.sampling,
+        "scene_toml": base.to_toml(),
+        "overrides": json.dumps(spec.overrides, default=str),
+        "precision": base["numerics.precision"],
+        **prov,
+        "quaternion_order": QUATERNION_ORDER,
+        "title": f"warpmoth design scan of '{spec.scene}' ({spec.sampling}, {len(names)} parameter(s))",
+    }
+
+
+def open_scan(store):
+    """A scan store as a lazy (dask-backed) xarray Dataset whose parameter coordinates are loaded (numpy), so that
+    ``ds.groupby(parameter)`` works; the metadata are checked first (as :class:`ScanStore` does).  ``xr.open_zarr``
+    works too (consolidated metadata, no warning) but leaves the coordinates lazy: ``.load()`` them or the dataset
+    before a ``groupby``.  ``ScanStore(store).open()`` and :func:`run_scan` return it fully loaded."""
+    st = ScanStore(store)
+    ds = st._open()
+    return ds.assign_coords({k: (ds[k].dims, np.asarray(ds[k].values), ds[k].attrs) for k in ds.coords})
+
+
+def scan_parameters(ds) -> list[str]:
+    """The parameter names of a scan Dataset (spec order)."""
+    if "parameters" in ds.attrs:
+        return list(ds.attrs["parameters"])
+    return list(json.loads(ds.attrs["spec"])["parameters"])  # stores written before the attribute existed
+
+
+def scan_metrics(ds) -> list[str]:
+    """The metric names of a scan Dataset (``status``/``done``/``checksum`` are not metrics)."""
+    if "metrics" in ds.attrs:
+        return list(ds.attrs["metrics"])
+    return list(json.loads(ds.attrs["spec"])["metrics"])
+
+
+def to_grid(ds):
+    """A grid scan's Dataset over ``design`` reshaped to one dimension per parameter (spec order), each with its
+    sorted values as coordinate; attributes kept.  The same as the one-liner
+    ``ds.set_index(design=ds.attrs["parameters"]).unstack("design")``.  Refused for random/lhs/sobol/halton
+    samplings (their designs are no grid)."""
+    spec = json.loads(ds.attrs["spec"])
+    if spec.get("sampling") != "grid":
+        raise SceneError(f"to_grid: the scan's sampling is {spec.get('sampling')!r}, not 'grid'")
+    names = scan_parameters(ds)
+    ds = ds.assign_coords({k: (ds[k].dims, np.asarray(ds[k].values), ds[k].attrs) for k in names})
+    return ds.set_index(design=names).unstack("design")
+
+
+EXPORT_FORMATS = (".csv", ".parquet")
+
+
+def export_scan(store, out) -> Path:
+    """Write a scan store as a table, one row per design: ``design``, the parameters, the metrics, ``status`` and
+    ``done`` (CSV, or Parquet with pyarrow: each column's ``units``/``long_name`` in its field metadata, the store's
+    attributes in the schema metadata).  CSV floats are written with 17 significant digits (read back exactly)."""
+    out = Path(out)
+    if out.suffix.lower() not in EXPORT_FORMATS:
+        raise SceneError(f"--out '{out}': the extension must be one of {', '.join(EXPORT_FORMATS)}")
+    if out.suffix.lower() == ".parquet":
+        try:
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+        except ImportError:
+            raise ImportError(
+                'warpmoth: Parquet export needs pyarrow: pip install pyarrow (or pip install "warpmoth[parquet]"); '
+                "or export to .csv"
+            ) from None
+    import pandas as pd
+
+    from ._io import atomic_write, atomic_write_text
+
+    ds = ScanStore(store).open()
+    names, metrics = scan_parameters(ds), scan_metrics(ds)
+    cols = ["design"] + names + metrics + ["status", "done"]
+    df = pd.DataFrame({c: np.asarray(ds[c].values) for c in cols})
+    if out.suffix.lower() == ".csv":
+        return atomic_write_text(out, df.to_csv(index=False, float_format="%.17g"))
+    table = pa.Table.from_pandas(df, preserve_index=False)
+    fields = [
+        f.with_metadata(
+            {"units": ds[f.name].attrs.get("units", ""), "long_name": ds[f.name].attrs.get("long_name", "")}
+        )
+        for f in table.schema
+    ]
+    meta = {k: (v if isinstance(v, str) else json.dumps(v, default=str)) for k, v in ds.attrs.items()}
+    table = table.cast(pa.schema(fields, metadata={**(table.schema.metadata or {}), **meta}))
+    return atomic_write(out, lambda f: pq.write_table(table, f))
+
+
 def format_report(store, rep: dict) -> str | None:
     """One line on what :meth:`ScanStore.verify` found (None if nothing)."""
     parts = []
@@ -761,7 +908,8 @@ def run_scan(
             first = device[0] if isinstance(device, list) else (devices[0] if devices else device)
             batch = spec.batch if spec.batch != "auto" else auto_batch(spec, n, first)
         index_repaired = st.path.is_dir() and st.repair_index()
-        batch = st.create_or_open(spec, names, values, int(batch))
+        where = ",".join(map(str, devices)) if devices else (",".join(device) if isinstance(device, list) else device)
+        batch = st.create_or_open(spec, names, values, int(batch), device=where)
         rep = st.verify(spec, names, values, repair=True)
         if index_repaired:
             rep["coords_repaired"] = sorted(set(rep["coords_repaired"]) | {"design"})
@@ -848,10 +996,8 @@ def plot_scan(store, metric: str, out, x: str | None = None, y: str | None = Non
 
     ds = ScanStore(store).open()
     if metric not in ds:
-        raise SceneError(
-            f"metric '{metric}': not in the store (has: {[v for v in ds.data_vars if v not in ('done', 'status')]})"
-        )
-    params = [c for c in ds.coords if c != "design"]
+        raise SceneError(f"metric '{metric}': not in the store (has: {scan_metrics(ds)})")
+    params = scan_parameters(ds)
     x = x or params[0]
     y = y if y is not None else (params[1] if len(params) > 1 else None)
     for k in (x, y):
@@ -859,21 +1005,23 @@ def plot_scan(store, metric: str, out, x: str | None = None, y: str | None = Non
             raise SceneError(f"parameter '{k}': not a parameter of the scan (has: {params})")
     spec = json.loads(ds.attrs["spec"])
     v = np.where(ds["status"].values == 0, ds[metric].values, np.nan)
+    units = ds[metric].attrs.get("units")
+    label = f"{metric} ({units})" if units and units != "1" else metric
     fig, ax = plt.subplots(figsize=(6.4, 4.8))
     if y is None:
         order = np.argsort(ds[x].values)
         ax.plot(ds[x].values[order], v[order], "o-")
-        ax.set_ylabel(metric)
+        ax.set_ylabel(label)
     elif spec["sampling"] == "grid" and len(params) == 2:
         xs, ys = np.unique(ds[x].values), np.unique(ds[y].values)
         Z = np.full((len(ys), len(xs)), np.nan)
         Z[np.searchsorted(ys, ds[y].values), np.searchsorted(xs, ds[x].values)] = v
         im = ax.pcolormesh(xs, ys, Z, shading="nearest", cmap="viridis")
-        fig.colorbar(im, ax=ax, label=metric)
+        fig.colorbar(im, ax=ax, label=label)
         ax.set_ylabel(y)
     else:
         sc = ax.scatter(ds[x].values, ds[y].values, c=v, cmap="viridis")
-        fig.colorbar(sc, ax=ax, label=metric)
+        fig.colorbar(sc, ax=ax, label=label)
         ax.set_ylabel(y)
     ax.set_xlabel(x)
     ax.set_title(f"{metric} ({int((ds['status'].values != 0).sum())} designs not ok)")
