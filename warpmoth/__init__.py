@@ -46,6 +46,33 @@ from .scene import SCHEMA, Scene, builtin_scenes, load_scene, load_scene_text, p
 from .simulator import Observation, Simulator, State  # noqa: E402
 from .usd import export_usd  # noqa: E402  (pxr is imported only when called)
 
+# submodules and names loaded on first use (``warpmoth.scan.run_scan``, ``warpmoth.figures.make_figures``,
+# ``warpmoth.ScanSpec``): ``import warpmoth`` needs numpy and warp only; optional dependencies stay unimported
+_LAZY_SUBMODULES = ("scan", "figures", "usd", "cli", "result", "scene", "simulator", "model", "checkpoint")
+_LAZY_NAMES = {
+    "ScanSpec": "scan",
+    "run_scan": "scan",
+    "open_scan": "scan",
+    "to_grid": "scan",
+    "export_scan": "scan",
+    "make_figures": "figures",
+}
+
+
+def __getattr__(name):
+    import importlib
+
+    if name in _LAZY_SUBMODULES:
+        return importlib.import_module(f"{__name__}.{name}")
+    if name in _LAZY_NAMES:
+        return getattr(importlib.import_module(f"{__name__}.{_LAZY_NAMES[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY_SUBMODULES) | set(_LAZY_NAMES))
+
+
 try:
     __version__ = _version("warpmoth")  # one source: pyproject.toml
 except _NotFound:  # a source checkout that was never installed
@@ -57,6 +84,7 @@ __all__ = [
     "Observation",
     "Result",
     "SCHEMA",
+    "ScanSpec",
     "ScanSpecError",
     "Scene",
     "SceneError",
@@ -65,9 +93,14 @@ __all__ = [
     "WarpmothError",
     "builtin_scenes",
     "errors",
+    "export_scan",
     "export_usd",
     "load_scene",
     "load_scene_text",
+    "make_figures",
+    "open_scan",
     "parse_override",
     "per_instance_keys",
+    "run_scan",
+    "to_grid",
 ]

@@ -12,8 +12,10 @@ try:
 except ImportError:  # pragma: no cover
     click = None
 
+from . import __version__
 from .checkpoint import RunCheckpoint
-from .scene import SceneError, load_scene, parse_override
+from .scan import METRICS
+from .scene import SCHEMA, SceneError, load_scene, parse_override
 
 
 def _scene(scene: str, sets: tuple[str, ...]):
@@ -24,6 +26,7 @@ def _scene(scene: str, sets: tuple[str, ...]):
 if click is not None:
 
     @click.group(context_settings={"help_option_names": ["-h", "--help"]})
+    @click.version_option(__version__, "--version", "-V", prog_name="warpmoth", message="%(prog)s %(version)s")
     def cli():
         """warpmoth: batched hybrid dynamics of a flapping-wing MAV with soft wings (Belkhiri et al. 2012)."""
 
@@ -34,9 +37,21 @@ if click is not None:
     @scene.command("show")
     @click.argument("scene_name", default="hawkmoth")
     @click.option("--set", "sets", multiple=True, metavar="KEY=VALUE", help="override a scene value (repeatable)")
-    def scene_show(scene_name, sets):
-        """Print the resolved scene (defaults and overrides applied) as TOML."""
-        click.echo(_scene(scene_name, sets).to_toml(), nl=False)
+    @click.option("--plain", is_flag=True, help="no description comments (only each value's unit)")
+    def scene_show(scene_name, sets, plain):
+        """Print the resolved scene (defaults and overrides applied) as TOML, each key with its description, unit,
+        allowed values and scope (per-instance or global) as a comment."""
+        click.echo(_scene(scene_name, sets).to_toml(annotate=not plain), nl=False)
+
+    @scene.command("list")
+    def scene_list():
+        """List the built-in scenes, one line each (their description)."""
+        from .scene import builtin_scene_descriptions
+
+        d = builtin_scene_descriptions()
+        w = max(map(len, d))
+        for name, text in d.items():
+            click.echo(f"{name:<{w}}  {text}")
 
     @cli.command()
     @click.argument("scene_name", default="hawkmoth")
@@ -49,6 +64,20 @@ if click is not None:
     @click.option("--record-every", default=1, show_default=True, help="record every k-th step")
     @click.option("--snapshots", default=0, show_default=True, help="number of internal-wrench (Lambda) snapshots")
     @click.option("--set", "sets", multiple=True, metavar="KEY=VALUE", help="override a scene value (repeatable)")
+    @click.option(
+        "--vary",
+        "varies",
+        multiple=True,
+        metavar="KEY=LO:HI|KEY=FILE.npy",
+        help="per-instance values of a per-instance key: LO:HI = np.linspace(LO, HI, BATCH), or a .npy array with a "
+        "leading dimension BATCH (repeatable)",
+    )
+    @click.option(
+        "--mode",
+        type=click.Choice(SCHEMA["thorax.mode"].choices),
+        default=None,
+        help="thorax mode (the same as --set thorax.mode=MODE; default: the scene's)",
+    )
     @click.option(
         "--usd", "usd", default=None, type=click.Path(dir_okay=False), help="also write a USD stage (.usd/.usda/.usdc)"
     )
@@ -78,6 +107,8 @@ if click is not None:
         record_every,
         snapshots,
         sets,
+        varies,
+        mode,
         usd,
         usd_instances,
         fps,
@@ -92,9 +123,11 @@ if click is not None:
         (or, if the simulation had finished, just writes the outputs)."""
         from ._io import atomic_write_text, check_not_symlink, dumps_strict
         from .result import summary_document
+        from .scene import parse_vary
         from .simulator import Simulator
 
-        sc = _scene(scene_name, sets)
+        sc = _scene(scene_name, sets + ((f"thorax.mode={mode}",) if mode else ()))
+        params = dict(parse_vary(v, batch) for v in varies) or None
         outdir = Path(out)
         traj_path, summary_path = outdir / "trajectory.npz", outdir / "summary.json"
         ck, ck_t = outdir / "checkpoint", outdir / "checkpoint_tethered"
@@ -104,7 +137,7 @@ if click is not None:
             check_not_symlink(p)
         if outdir.exists() and not outdir.is_dir():
             raise SceneError(f"--out '{outdir}': exists and is not a folder")
-        sim = Simulator(sc, batch=batch, device=device)
+        sim = Simulator(sc, batch=batch, device=device, params=params)
         nodes = None
         if usd:
             _check_usd_path(Path(usd))
@@ -113,7 +146,11 @@ if click is not None:
                 raise SceneError(f"--fps = {fps}: must be >= 0")
             if fps > 0:
                 record_every = max(1, int(round(1.0 / (fps * float(sim.model.dt[nodes[0]])))))
-        tsim = Simulator(sc.with_overrides({"thorax.mode": "tethered"}), batch=batch, device=device) if twin else None
+        tsim = (
+            Simulator(sc.with_overrides({"thorax.mode": "tethered"}), batch=batch, device=device, params=params)
+            if twin
+            else None
+        )
         outdir.mkdir(parents=True, exist_ok=True)
         if not os.access(outdir, os.W_OK | os.X_OK):
             raise SceneError(f"--out '{outdir}': the folder is not writable")
@@ -229,9 +266,11 @@ if click is not None:
 
     @cli.command()
     @click.argument("scene_name", default="hawkmoth")
-    @click.option("--out", "out", default="figures", show_default=True, type=click.Path(file_okay=False))
-    @click.option("--periods", default=5.0, show_default=True)
-    @click.option("--device", default="cpu", show_default=True)
+    @click.option(
+        "--out", "out", default="figures", show_default=True, type=click.Path(file_okay=False), help="output folder"
+    )
+    @click.option("--periods", default=5.0, show_default=True, help="flapping periods to simulate")
+    @click.option("--device", default="cpu", show_default=True, help="cpu, cuda or cuda:N")
     @click.option("--set", "sets", multiple=True, metavar="KEY=VALUE", help="override a scene value (repeatable)")
     def figures(scene_name, out, periods, device, sets):
         """Write the paper's Figs 5-8 (thorax position, internal torques, lift of one wing, reaction torques) as PNG."""
@@ -334,10 +373,16 @@ if click is not None:
 
     @cli.command("scan-plot")
     @click.argument("store", type=click.Path(exists=True))
-    @click.option("--metric", default="mean_lift_N", show_default=True)
+    @click.option(
+        "--metric",
+        default="mean_lift_N",
+        show_default=True,
+        type=click.Choice(list(METRICS) + ["status"]),
+        help="what to plot (a metric of the store, or the status)",
+    )
     @click.option("--x", "x", default=None, help="parameter on the x axis (default: the first)")
     @click.option("--y", "y", default=None, help="parameter on the y axis (default: the second, if any)")
-    @click.option("--out", "out", default="scan.png", show_default=True)
+    @click.option("--out", "out", default="scan.png", show_default=True, help="PNG to write")
     def scan_plot(store, metric, x, y, out):
         """Plot a metric of a scan store over one or two parameters (PNG)."""
         from .scan import plot_scan

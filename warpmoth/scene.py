@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 import difflib
 import math
+import textwrap
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -348,15 +349,29 @@ class Scene:
     def as_dict(self) -> dict:
         return _unflatten(self.values)
 
-    def to_toml(self) -> str:
-        """The resolved scene as TOML text (every key, defaults included)."""
+    def to_toml(self, annotate: bool = False) -> str:
+        """The resolved scene as TOML text (every key, defaults included).  ``annotate``: each key preceded by a
+        comment with its description, unit, what is allowed and whether it is per-instance (``warpmoth scene show``);
+        otherwise the unit as an end-of-line comment."""
         lines = [f"# resolved scene '{self.name}'" + (f" from {self.source}" if self.source else "")]
+        if annotate:
+            lines.append("# each key: description [unit; allowed values; per-instance or global]")
         groups: dict[str, list[str]] = {}
         for k in SCHEMA:
             table, leaf = k.rsplit(".", 1)
-            groups.setdefault(table, []).append(
-                f"{leaf} = {_toml_value(self.values[k])}" + (f"  # {SCHEMA[k].unit}" if SCHEMA[k].unit else "")
-            )
+            s = SCHEMA[k]
+            entry = groups.setdefault(table, [])
+            if annotate:
+                scope = "per-instance" if s.per_instance else "global"
+                info = "; ".join(x for x in (s.unit, s.rule, scope) if x)
+                entry.extend(
+                    textwrap.wrap(
+                        f"{s.doc} [{info}]", 116, initial_indent="# ", subsequent_indent="#   ", break_on_hyphens=False
+                    )
+                )
+                entry.append(f"{leaf} = {_toml_value(self.values[k])}")
+            else:
+                entry.append(f"{leaf} = {_toml_value(self.values[k])}" + (f"  # {s.unit}" if s.unit else ""))
         for table, entries in groups.items():
             lines.append(f"\n[{table}]")
             lines.extend(entries)
@@ -406,6 +421,63 @@ def parse_override(text: str) -> tuple[str, Any]:
         value = raw
     coerce_value(key, value)
     return key, value
+
+
+def scene_description(text: str) -> str:
+    """One line describing a scene file: its ``# description: ...`` comment, else its first comment line."""
+    first = None
+    for line in text.splitlines():
+        t = line.strip()
+        if t.startswith("#"):
+            body = t.lstrip("#").strip()
+            if body.lower().startswith("description:"):
+                return body.split(":", 1)[1].strip()
+            first = first or body
+        elif t:
+            break
+    return first or ""
+
+
+def builtin_scene_descriptions() -> dict[str, str]:
+    """Built-in scene name -> its one-line description (:func:`scene_description`)."""
+    root = resources.files("warpmoth.scenes")
+    return {n: scene_description(root.joinpath(f"{n}.toml").read_text()) for n in builtin_scenes()}
+
+
+def parse_vary(text: str, batch: int) -> tuple[str, np.ndarray]:
+    """Per-instance values from a command-line ``key=lo:hi`` (``np.linspace(lo, hi, batch)``, a per-instance scalar
+    key) or ``key=file.npy`` (an array with a leading batch dimension, loaded without pickle); checked against the
+    scene rules like ``Simulator(params=...)``."""
+    if "=" not in text:
+        raise SceneError(f"--vary {text!r}: must be written dotted.key=LO:HI or dotted.key=FILE.npy")
+    key, raw = (x.strip() for x in text.split("=", 1))
+    if key not in SCHEMA:
+        coerce_value(key, None)  # the unknown-key message
+    s = SCHEMA[key]
+    if not s.per_instance:
+        raise SceneError(f"--vary '{key}': not a per-instance scene key (it is global: use --set)")
+    if raw.endswith(".npy"):
+        try:
+            values = np.load(raw, allow_pickle=False)
+        except (OSError, ValueError) as e:
+            raise SceneError(f"--vary '{key}': cannot read '{raw}' as a .npy array ({e})") from None
+        if values.ndim == 0 or values.shape[0] != batch:
+            raise SceneError(
+                f"--vary '{key}': '{raw}' has shape {values.shape}, needs a leading dimension {batch} (--batch)"
+            )
+    else:
+        parts = raw.split(":")
+        try:
+            lo, hi = (float(x) for x in parts)
+        except ValueError:
+            raise SceneError(f"--vary '{key}' = {raw!r}: must be LO:HI (two numbers) or a .npy file") from None
+        if s.kind != "float":
+            raise SceneError(f"--vary '{key}': LO:HI needs a scalar key ({key} is a {s.kind}): give a .npy file")
+        values = np.linspace(lo, hi, batch)
+    if s.kind == "float" and values.ndim == 1:  # other kinds and shapes: checked by the Model like any params
+        for v in values:
+            coerce_value(key, float(v))
+    return key, values
 
 
 def builtin_scenes() -> list[str]:
