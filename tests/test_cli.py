@@ -53,7 +53,7 @@ def test_scene_show_annotates_every_key_and_stays_valid_toml(capsys):
     assert "span = 0.05" in out
     assert main(["scene", "show", "--plain"]) in (None, 0)
     plain = capsys.readouterr().out
-    assert "# m/s^2" in plain and "[m/s^2;" not in plain
+    assert "# units: gravity m/s^2" in plain and "[m/s^2;" not in plain
     assert _flatten(tomllib.loads(plain)) == warpmoth.load_scene("hawkmoth").values
 
 

@@ -4,8 +4,8 @@ A spec (TOML) names a base scene, scene overrides, the varied per-instance param
 
     scene = "hawkmoth"
     periods = 3
-    sampling = "grid"            # grid | random | lhs
-    samples = 256                # random / lhs only
+    sampling = "grid"            # grid | random | lhs | sobol | halton
+    samples = 256                # random / lhs / sobol / halton only
     seed = 0
     batch = "auto"               # or an integer
     metrics = ["mean_lift_N", "mean_mechanical_power_W"]   # default: all
@@ -81,6 +81,9 @@ FLAG_VARIABLES = {
     "checksum": "per design: sha256 of (fingerprint, design, parameters, metrics, status), first 63 bits",
 }
 STATUS_INVALID = -1  # design parameters refused by the scene rules (not simulated)
+# grid: the Cartesian product; random: uniform (numpy default_rng(seed)); lhs, sobol, halton: scipy.stats.qmc
+# (LatinHypercube, scrambled Sobol -- balanced for samples = a power of 2 --, scrambled Halton), seeded by seed
+SAMPLINGS = ("grid", "random", "lhs", "sobol", "halton")
 SPEC_KEYS = {
     "scene",
     "periods",
@@ -151,14 +154,14 @@ class ScanSpec:
             and self.periods > 0
         ):
             bad("periods", "a number > 0")
-        if self.sampling not in ("grid", "random", "lhs"):
-            bad("sampling", "one of 'grid', 'random', 'lhs'")
+        if self.sampling not in SAMPLINGS:
+            bad("sampling", "one of " + ", ".join(map(repr, SAMPLINGS)))
         if not isinstance(self.seed, int) or isinstance(self.seed, bool):
             bad("seed", "an integer")
         if self.sampling != "grid" and (
             not isinstance(self.samples, int) or isinstance(self.samples, bool) or self.samples < 1
         ):
-            bad("samples", "an integer >= 1 (random and lhs sampling)")
+            bad("samples", "an integer >= 1 (random, lhs, sobol and halton sampling)")
         if not (
             self.batch == "auto"
             or (isinstance(self.batch, int) and not isinstance(self.batch, bool) and self.batch >= 1)
@@ -268,10 +271,37 @@ class ScanSpec:
             n = self.samples
             if self.sampling == "random":
                 u = rng.random((n, len(canon)))
-            else:  # Latin hypercube: one sample per stratum and parameter, strata permuted independently
-                u = (np.stack([rng.permutation(n) for _ in canon], axis=1) + rng.random((n, len(canon)))) / n
+            else:
+                u = qmc_unit_samples(self.sampling, n, len(canon), rng)
             v = lo + u * (hi - lo)
         return names, v[:, [canon.index(k) for k in names]]
+
+
+def qmc_unit_samples(sampling: str, n: int, d: int, rng: np.random.Generator) -> np.ndarray:
+    """[n, d] points in [0, 1)^d from scipy.stats.qmc: ``lhs`` = LatinHypercube (one point per stratum and axis),
+    ``sobol`` = scrambled Sobol' (its balance needs n = a power of 2; scipy warns otherwise), ``halton`` =
+    scrambled Halton; all seeded by ``rng`` (the spec's seed), so the same spec gives the same designs."""
+    from .errors import require
+
+    qmc = require("scipy.stats.qmc", "scan")
+    engine = {"lhs": qmc.LatinHypercube, "sobol": qmc.Sobol, "halton": qmc.Halton}[sampling]
+    return np.asarray(engine(d=d, seed=rng).random(n), dtype=np.float64)
+
+
+def sampler_description(sampling: str) -> str:
+    """What generated the designs (with the scipy version for the quasi-random samplings: reproducible with it)."""
+    if sampling in ("grid", "random"):
+        return {"grid": "Cartesian product", "random": f"numpy.random.default_rng uniform (numpy {np.__version__})"}[
+            sampling
+        ]
+    try:
+        from importlib.metadata import version
+
+        sv = version("scipy")
+    except Exception:  # pragma: no cover
+        sv = "unknown"
+    name = {"lhs": "LatinHypercube", "sobol": "Sobol (scrambled)", "halton": "Halton (scrambled)"}[sampling]
+    return f"scipy.stats.qmc.{name} (scipy {sv})"
 
 
 def _metrics(m: dict, spec: ScanSpec) -> dict[str, np.ndarray]:
@@ -751,6 +781,7 @@ def store_attributes(spec: ScanSpec, names: list[str], device: str | None) -> di
         "parameters": list(names),
         "flag_variables": list(FLAG_VARIABLES),
         "sampling": spec.sampling,
+        "sampler": sampler_description(spec.sampling),
         "scene_toml": base.to_toml(),
         "overrides": json.dumps(spec.overrides, default=str),
         "precision": base["numerics.precision"],

@@ -350,31 +350,48 @@ class Scene:
         return _unflatten(self.values)
 
     def to_toml(self, annotate: bool = False) -> str:
-        """The resolved scene as TOML text (every key, defaults included).  ``annotate``: each key preceded by a
-        comment with its description, unit, what is allowed and whether it is per-instance (``warpmoth scene show``);
-        otherwise the unit as an end-of-line comment."""
+        """The resolved scene as TOML text (every key, defaults included).
+
+        Plain (default): written by ``tomli-w``, one table at a time, each preceded by a comment with the units of
+        its keys.  ``annotate`` (``warpmoth scene show``): each key preceded by a comment with its description,
+        unit, what is allowed and its scope (per-instance or global).  tomli-w writes no comments and puts every
+        array on several lines, so the annotated form keeps warpmoth's own one-line value writer
+        (:func:`_toml_value`; both forms are tested to read back to the same values)."""
         lines = [f"# resolved scene '{self.name}'" + (f" from {self.source}" if self.source else "")]
-        if annotate:
-            lines.append("# each key: description [unit; allowed values; per-instance or global]")
         groups: dict[str, list[str]] = {}
         for k in SCHEMA:
-            table, leaf = k.rsplit(".", 1)
-            s = SCHEMA[k]
-            entry = groups.setdefault(table, [])
-            if annotate:
+            groups.setdefault(k.rsplit(".", 1)[0], []).append(k)
+        if not annotate:
+            import tomli_w
+
+            for table, keys in groups.items():
+                units = [f"{k.rsplit('.', 1)[1]} {SCHEMA[k].unit}" for k in keys if SCHEMA[k].unit]
+                lines.append("")
+                if units:
+                    lines.extend(
+                        textwrap.wrap(
+                            "units: " + ", ".join(units),
+                            116,
+                            initial_indent="# ",
+                            subsequent_indent="#   ",
+                            break_on_hyphens=False,
+                        )
+                    )
+                lines.append(tomli_w.dumps(_unflatten({k: self.values[k] for k in keys})).rstrip("\n"))
+            return "\n".join(lines) + "\n"
+        lines.append("# each key: description [unit; allowed values; per-instance or global]")
+        for table, keys in groups.items():
+            lines.append(f"\n[{table}]")
+            for k in keys:
+                s = SCHEMA[k]
                 scope = "per-instance" if s.per_instance else "global"
                 info = "; ".join(x for x in (s.unit, s.rule, scope) if x)
-                entry.extend(
+                lines.extend(
                     textwrap.wrap(
                         f"{s.doc} [{info}]", 116, initial_indent="# ", subsequent_indent="#   ", break_on_hyphens=False
                     )
                 )
-                entry.append(f"{leaf} = {_toml_value(self.values[k])}")
-            else:
-                entry.append(f"{leaf} = {_toml_value(self.values[k])}" + (f"  # {s.unit}" if s.unit else ""))
-        for table, entries in groups.items():
-            lines.append(f"\n[{table}]")
-            lines.extend(entries)
+                lines.append(f"{k.rsplit('.', 1)[1]} = {_toml_value(self.values[k])}")
         return "\n".join(lines) + "\n"
 
 

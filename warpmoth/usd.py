@@ -71,12 +71,16 @@ def _ellipsoid(semi, nu=16, nv=10):
     return pts, np.array(counts), np.array(idx)
 
 
+COLORMAP = "coolwarm"  # matplotlib's diverging blue - grey - red map (Moreland 2009)
+
+
 def _colormap(v, lo, hi):
-    """Blue (lo) - white (0) - red (hi) diverging map, [..., 3]."""
+    """matplotlib's ``coolwarm`` over [-s, s], s = max(|lo|, |hi|) (0 in the middle), RGB [..., 3]."""
+    import matplotlib
+
     s = max(abs(lo), abs(hi), 1e-30)
-    x = np.clip(v / s, -1.0, 1.0)[..., None]
-    blue, white, red = np.array([0.23, 0.30, 0.75]), np.array([0.97, 0.97, 0.97]), np.array([0.71, 0.02, 0.15])
-    return np.where(x < 0, white + (blue - white) * (-x), white + (red - white) * x)
+    x = (np.clip(np.asarray(v, dtype=np.float64) / s, -1.0, 1.0) + 1.0) / 2.0
+    return np.asarray(matplotlib.colormaps[COLORMAP](x))[..., :3]
 
 
 def export_usd(
@@ -129,7 +133,7 @@ def export_usd(
     if color_by:
         layer_data.update(
             {
-                "warpmoth:colorQuantity": "internal torsion torque Lambda_s (N m), blue-white-red",
+                "warpmoth:colorQuantity": f"internal torsion torque Lambda_s (N m), matplotlib {COLORMAP}",
                 "warpmoth:colorRange": Vt.DoubleArray([lo, hi]),
             }
         )
