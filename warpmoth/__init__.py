@@ -15,13 +15,13 @@ import sys as _sys
 
 
 def _source_tree_subpackages():
-    """From a source checkout the package's ``kernels/`` and ``scenes/`` sit at the repository top level (the
-    project's layout; pyproject maps them to warpmoth.kernels / warpmoth.scenes when installed).  When this warpmoth/
-    is imported from the checkout itself (python -m pytest, python -c "import warpmoth" at the root), load those
-    folders as the same subpackages, so the checkout behaves exactly as the installed package."""
+    """From a source checkout the package's ``kernels/``, ``scenes/`` and ``examples/`` sit at the repository top level
+    (the project's layout; pyproject maps them to warpmoth.kernels / .scenes / .examples when installed).  When this
+    warpmoth/ is imported from the checkout itself (python -m pytest, python -c "import warpmoth" at the root), load
+    those folders as the same subpackages, so the checkout behaves exactly as the installed package."""
     here = _os.path.dirname(_os.path.abspath(__file__))
     root = _os.path.dirname(here)
-    for sub in ("kernels", "scenes"):
+    for sub in ("kernels", "scenes", "examples"):
         name = f"{__name__}.{sub}"
         init = _os.path.join(root, sub, "__init__.py")
         if name in _sys.modules or _ilu.find_spec(name) is not None or not _os.path.exists(init):

@@ -18,6 +18,12 @@ from .scan import METRICS
 from .scene import SCHEMA, SceneError, load_scene, parse_override
 
 
+def _scan_examples() -> list[str]:
+    from .examples import scan_examples
+
+    return list(scan_examples())
+
+
 def _scene(scene: str, sets: tuple[str, ...]):
     overrides = dict(parse_override(s) for s in sets)
     return load_scene(scene, overrides)
@@ -286,6 +292,13 @@ if click is not None:
     @click.argument("spec_file", required=False, type=click.Path(dir_okay=False))
     @click.option("--out", "out", default=None, type=click.Path(), help="Zarr store (created, or resumed)")
     @click.option(
+        "--example",
+        "example",
+        default=None,
+        type=click.Choice(_scan_examples()),
+        help="run a scan spec installed with warpmoth instead of SPEC_FILE (e.g. phase-alpha1)",
+    )
+    @click.option(
         "--verify",
         "verify",
         default=None,
@@ -307,12 +320,22 @@ if click is not None:
         "unless --scheduler is given)",
     )
     @click.option("--quiet", is_flag=True, help="no progress bar")
-    def scan(spec_file, out, verify, check_only, batch, device, scheduler, devices, quiet):
+    def scan(spec_file, out, example, verify, check_only, batch, device, scheduler, devices, quiet):
         """Run (or resume) the design scan SPEC_FILE into the Zarr store OUT; or check and repair a store (--verify).
 
         A resume verifies every finished design (per-design checksums, coordinates) and recomputes what fails.  One
         writer at a time: a second one exits with a message naming the store's lock file."""
         from .scan import ScanSpec, ScanStore, format_report, run_scan, spec_of_store
+
+        if example is not None:
+            if spec_file is not None:
+                raise SceneError(f"--example {example} and SPEC_FILE '{spec_file}': give one")
+            from importlib import resources
+
+            from .examples import example_path
+
+            with resources.as_file(example_path(example)) as p:
+                spec_example = ScanSpec.from_toml(p)
 
         if verify is not None:
             if out is not None and Path(out) != Path(verify):
@@ -320,11 +343,13 @@ if click is not None:
             out = verify
             if not Path(out).exists():
                 raise SceneError(f"--verify '{out}': no such scan store")
-            spec = ScanSpec.from_toml(spec_file) if spec_file else spec_of_store(out)
+            spec = ScanSpec.from_toml(spec_file) if spec_file else (spec_example if example else spec_of_store(out))
         else:
-            if spec_file is None or out is None:
-                raise SceneError("scan: give SPEC_FILE and --out STORE (or --verify STORE to check a store)")
-            spec = ScanSpec.from_toml(spec_file)
+            if (spec_file is None and example is None) or out is None:
+                raise SceneError(
+                    "scan: give SPEC_FILE (or --example NAME) and --out STORE (or --verify STORE to check a store)"
+                )
+            spec = spec_example if example is not None else ScanSpec.from_toml(spec_file)
         if check_only:
             if verify is None:
                 raise SceneError("--check-only goes with --verify STORE")
