@@ -229,7 +229,7 @@ def _power_scene(hawkmoth, **over):
 def _energy_residual(r, sc):
     """mean_mechanical_power_W - mean_aerodynamic_power_W (the power given to the air) + mean gravity power
     - (KE_end - KE_start) / duration, from the summary's keys (zero for an exact energy balance), and the summary."""
-    s = r.aero_summary()
+    s = r.aero_summary(squeeze=False)
     w = r.period_weights()[:, 0]
     i = np.nonzero(w)[0]
     K = r.kinetic_energy[:, 0]
@@ -288,7 +288,7 @@ def test_each_part_of_the_actuation_power(hawkmoth):
         rdot = np.deg2rad(sc["kinematics.flap.amplitude_deg"]) * w * np.cos(w * r.time[:, 0])
         flap = (r.joint_torque[:, 0] * rdot[:, None]).sum(-1)
         np.testing.assert_allclose(P[:, 0], flap, rtol=1e-12, atol=1e-14 * np.abs(P[:, 0]).max())
-        s = r.aero_summary()
+        s = r.aero_summary(squeeze=False)
         np.testing.assert_allclose(
             s["mean_flapping_power_W"][0], r.period_mean(flap[:, None])[0], rtol=1e-12, atol=1e-14 * np.abs(flap).max()
         )
@@ -343,7 +343,7 @@ def test_scan_metrics_equal_the_run_summary(hawkmoth):
     for i, amp in enumerate(values[:, 0]):
         sc = hawkmoth.with_overrides({**over, "kinematics.pitch.amplitude_deg": float(amp)})
         r = warpmoth.Simulator(sc).run(periods=2, record_every=1)
-        s = r.aero_summary()
+        s = r.aero_summary(squeeze=False)
         parts = r.period_mean(r.joint_power)[0]
         mech = s["mean_mechanical_power_W"][0]
         assert np.all(np.abs(parts) > 1e-3 * abs(mech)), parts

@@ -15,13 +15,13 @@ import sys as _sys
 
 
 def _source_tree_subpackages():
-    """From a source checkout the package's ``kernels/`` and ``scenes/`` sit at the repository top level (the
-    project's layout; pyproject maps them to warpmoth.kernels / warpmoth.scenes when installed).  When this warpmoth/
-    is imported from the checkout itself (python -m pytest, python -c "import warpmoth" at the root), load those
-    folders as the same subpackages, so the checkout behaves exactly as the installed package."""
+    """From a source checkout the package's ``kernels/``, ``scenes/`` and ``examples/`` sit at the repository top level
+    (the project's layout; pyproject maps them to warpmoth.kernels / .scenes / .examples when installed).  When this
+    warpmoth/ is imported from the checkout itself (python -m pytest, python -c "import warpmoth" at the root), load
+    those folders as the same subpackages, so the checkout behaves exactly as the installed package."""
     here = _os.path.dirname(_os.path.abspath(__file__))
     root = _os.path.dirname(here)
-    for sub in ("kernels", "scenes"):
+    for sub in ("kernels", "scenes", "examples"):
         name = f"{__name__}.{sub}"
         init = _os.path.join(root, sub, "__init__.py")
         if name in _sys.modules or _ilu.find_spec(name) is not None or not _os.path.exists(init):
@@ -42,9 +42,36 @@ from . import errors  # noqa: E402
 from .errors import CheckpointError, DeviceError, ScanSpecError, SceneError, WarpmothError  # noqa: E402
 from .model import Model, per_instance_keys  # noqa: E402
 from .result import Result  # noqa: E402
-from .scene import SCHEMA, Scene, builtin_scenes, load_scene, parse_override  # noqa: E402
+from .scene import SCHEMA, Scene, builtin_scenes, load_scene, load_scene_text, parse_override  # noqa: E402
 from .simulator import Observation, Simulator, State  # noqa: E402
 from .usd import export_usd  # noqa: E402  (pxr is imported only when called)
+
+# submodules and names loaded on first use (``warpmoth.scan.run_scan``, ``warpmoth.figures.make_figures``,
+# ``warpmoth.ScanSpec``): ``import warpmoth`` needs numpy and warp only; optional dependencies stay unimported
+_LAZY_SUBMODULES = ("scan", "figures", "usd", "cli", "result", "scene", "simulator", "model", "checkpoint")
+_LAZY_NAMES = {
+    "ScanSpec": "scan",
+    "run_scan": "scan",
+    "open_scan": "scan",
+    "to_grid": "scan",
+    "export_scan": "scan",
+    "make_figures": "figures",
+}
+
+
+def __getattr__(name):
+    import importlib
+
+    if name in _LAZY_SUBMODULES:
+        return importlib.import_module(f"{__name__}.{name}")
+    if name in _LAZY_NAMES:
+        return getattr(importlib.import_module(f"{__name__}.{_LAZY_NAMES[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY_SUBMODULES) | set(_LAZY_NAMES))
+
 
 try:
     __version__ = _version("warpmoth")  # one source: pyproject.toml
@@ -57,6 +84,7 @@ __all__ = [
     "Observation",
     "Result",
     "SCHEMA",
+    "ScanSpec",
     "ScanSpecError",
     "Scene",
     "SceneError",
@@ -65,8 +93,14 @@ __all__ = [
     "WarpmothError",
     "builtin_scenes",
     "errors",
+    "export_scan",
     "export_usd",
     "load_scene",
+    "load_scene_text",
+    "make_figures",
+    "open_scan",
     "parse_override",
     "per_instance_keys",
+    "run_scan",
+    "to_grid",
 ]

@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 import difflib
 import math
+import textwrap
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -332,6 +333,7 @@ class Scene:
     name: str = "scene"
     source: str | None = None
     notes: dict[str, str] = field(default_factory=dict)
+    overrides: dict[str, Any] = field(default_factory=dict)  # the overrides applied to the file's values, in order
 
     def __getitem__(self, key: str):
         if key not in self.values:
@@ -342,23 +344,54 @@ class Scene:
         vals = copy.deepcopy(self.values)
         for k, v in (overrides or {}).items():
             vals[k] = v
-        return Scene(_validate(vals), self.name, self.source)
+        return Scene(_validate(vals), self.name, self.source, overrides={**self.overrides, **_plain(overrides)})
 
     def as_dict(self) -> dict:
         return _unflatten(self.values)
 
-    def to_toml(self) -> str:
-        """The resolved scene as TOML text (every key, defaults included)."""
+    def to_toml(self, annotate: bool = False) -> str:
+        """The resolved scene as TOML text (every key, defaults included).
+
+        Plain (default): written by ``tomli-w``, one table at a time, each preceded by a comment with the units of
+        its keys.  ``annotate`` (``warpmoth scene show``): each key preceded by a comment with its description,
+        unit, what is allowed and its scope (per-instance or global).  tomli-w writes no comments and puts every
+        array on several lines, so the annotated form keeps warpmoth's own one-line value writer
+        (:func:`_toml_value`; both forms are tested to read back to the same values)."""
         lines = [f"# resolved scene '{self.name}'" + (f" from {self.source}" if self.source else "")]
         groups: dict[str, list[str]] = {}
         for k in SCHEMA:
-            table, leaf = k.rsplit(".", 1)
-            groups.setdefault(table, []).append(
-                f"{leaf} = {_toml_value(self.values[k])}" + (f"  # {SCHEMA[k].unit}" if SCHEMA[k].unit else "")
-            )
-        for table, entries in groups.items():
+            groups.setdefault(k.rsplit(".", 1)[0], []).append(k)
+        if not annotate:
+            import tomli_w
+
+            for table, keys in groups.items():
+                units = [f"{k.rsplit('.', 1)[1]} {SCHEMA[k].unit}" for k in keys if SCHEMA[k].unit]
+                lines.append("")
+                if units:
+                    lines.extend(
+                        textwrap.wrap(
+                            "units: " + ", ".join(units),
+                            116,
+                            initial_indent="# ",
+                            subsequent_indent="#   ",
+                            break_on_hyphens=False,
+                        )
+                    )
+                lines.append(tomli_w.dumps(_unflatten({k: self.values[k] for k in keys})).rstrip("\n"))
+            return "\n".join(lines) + "\n"
+        lines.append("# each key: description [unit; allowed values; per-instance or global]")
+        for table, keys in groups.items():
             lines.append(f"\n[{table}]")
-            lines.extend(entries)
+            for k in keys:
+                s = SCHEMA[k]
+                scope = "per-instance" if s.per_instance else "global"
+                info = "; ".join(x for x in (s.unit, s.rule, scope) if x)
+                lines.extend(
+                    textwrap.wrap(
+                        f"{s.doc} [{info}]", 116, initial_indent="# ", subsequent_indent="#   ", break_on_hyphens=False
+                    )
+                )
+                lines.append(f"{k.rsplit('.', 1)[1]} = {_toml_value(self.values[k])}")
         return "\n".join(lines) + "\n"
 
 
@@ -407,6 +440,63 @@ def parse_override(text: str) -> tuple[str, Any]:
     return key, value
 
 
+def scene_description(text: str) -> str:
+    """One line describing a scene file: its ``# description: ...`` comment, else its first comment line."""
+    first = None
+    for line in text.splitlines():
+        t = line.strip()
+        if t.startswith("#"):
+            body = t.lstrip("#").strip()
+            if body.lower().startswith("description:"):
+                return body.split(":", 1)[1].strip()
+            first = first or body
+        elif t:
+            break
+    return first or ""
+
+
+def builtin_scene_descriptions() -> dict[str, str]:
+    """Built-in scene name -> its one-line description (:func:`scene_description`)."""
+    root = resources.files("warpmoth.scenes")
+    return {n: scene_description(root.joinpath(f"{n}.toml").read_text()) for n in builtin_scenes()}
+
+
+def parse_vary(text: str, batch: int) -> tuple[str, np.ndarray]:
+    """Per-instance values from a command-line ``key=lo:hi`` (``np.linspace(lo, hi, batch)``, a per-instance scalar
+    key) or ``key=file.npy`` (an array with a leading batch dimension, loaded without pickle); checked against the
+    scene rules like ``Simulator(params=...)``."""
+    if "=" not in text:
+        raise SceneError(f"--vary {text!r}: must be written dotted.key=LO:HI or dotted.key=FILE.npy")
+    key, raw = (x.strip() for x in text.split("=", 1))
+    if key not in SCHEMA:
+        coerce_value(key, None)  # the unknown-key message
+    s = SCHEMA[key]
+    if not s.per_instance:
+        raise SceneError(f"--vary '{key}': not a per-instance scene key (it is global: use --set)")
+    if raw.endswith(".npy"):
+        try:
+            values = np.load(raw, allow_pickle=False)
+        except (OSError, ValueError) as e:
+            raise SceneError(f"--vary '{key}': cannot read '{raw}' as a .npy array ({e})") from None
+        if values.ndim == 0 or values.shape[0] != batch:
+            raise SceneError(
+                f"--vary '{key}': '{raw}' has shape {values.shape}, needs a leading dimension {batch} (--batch)"
+            )
+    else:
+        parts = raw.split(":")
+        try:
+            lo, hi = (float(x) for x in parts)
+        except ValueError:
+            raise SceneError(f"--vary '{key}' = {raw!r}: must be LO:HI (two numbers) or a .npy file") from None
+        if s.kind != "float":
+            raise SceneError(f"--vary '{key}': LO:HI needs a scalar key ({key} is a {s.kind}): give a .npy file")
+        values = np.linspace(lo, hi, batch)
+    if s.kind == "float" and values.ndim == 1:  # other kinds and shapes: checked by the Model like any params
+        for v in values:
+            coerce_value(key, float(v))
+    return key, values
+
+
 def builtin_scenes() -> list[str]:
     return sorted(p.name[:-5] for p in resources.files("warpmoth.scenes").iterdir() if p.name.endswith(".toml"))
 
@@ -439,4 +529,12 @@ def load_scene_text(
         raise SceneError(f"scene '{source}': not valid TOML: {e}") from None
     flat = _flatten(raw)
     flat.update(overrides or {})
-    return Scene(_validate(flat), name, source)
+    return Scene(_validate(flat), name, source, overrides=_plain(overrides))
+
+
+def _plain(overrides: dict[str, Any] | None) -> dict[str, Any]:
+    """Overrides as plain (JSON-able) Python values, as given."""
+    out = {}
+    for k, v in (overrides or {}).items():
+        out[k] = np.asarray(v).tolist() if isinstance(v, (np.ndarray, np.generic)) else copy.deepcopy(v)
+    return out
