@@ -343,12 +343,17 @@ def test_scan_metrics_equal_the_run_summary(hawkmoth):
     for i, amp in enumerate(values[:, 0]):
         sc = hawkmoth.with_overrides({**over, "kinematics.pitch.amplitude_deg": float(amp)})
         r = warpmoth.Simulator(sc).run(periods=2, record_every=1)
-        s = r.aero_summary(squeeze=False)
+        # host-side period means of the records: a second computation of what the device accumulates
         parts = r.period_mean(r.joint_power)[0]
-        mech = s["mean_mechanical_power_W"][0]
+        mech = parts.sum()
         assert np.all(np.abs(parts) > 1e-3 * abs(mech)), parts
-        np.testing.assert_allclose(parts.sum(), mech, rtol=1e-14)
-        lift = s["mean_lift_N"][0]
+        lift = r.period_mean(r.lift)[0]
+        weight = r.total_mass[0] * np.linalg.norm(r.gravity[0])
+        s = {
+            "mean_aerodynamic_power_W": [-r.period_mean(r.aero_power.sum(-1))[0]],
+            "lift_to_weight": [lift / weight],
+            "mean_horizontal_force_N": [r.period_mean(r.aero_force[..., :2].sum(axis=(2, 3)))[0]],
+        }
         R01 = _quat_R(r.quaternion[[0, -1], 0])
         expect = {
             "mean_mechanical_power_W": mech,
@@ -366,6 +371,10 @@ def test_scan_metrics_equal_the_run_summary(hawkmoth):
         }
         for k, v in expect.items():
             np.testing.assert_allclose(d[k][i], v, rtol=1e-12, atol=1e-12 * (k == "attitude_change_deg"), err_msg=k)
+            # run() keeps the same accumulator and definitions: Result.metrics = the scan's metrics
+            np.testing.assert_allclose(
+                r.metrics[k][0], d[k][i], rtol=1e-14, atol=1e-14 * (k == "attitude_change_deg"), err_msg=k
+            )
 
 
 # --------------------------------------------------------------------------------------------- 3. period means

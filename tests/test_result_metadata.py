@@ -39,7 +39,7 @@ def test_to_xarray_dims_coords_and_units(batch_result):
     pytest.importorskip("xarray")
     ds = batch_result.to_xarray()
     for name, var in ds.data_vars.items():
-        q = QUANTITIES[name]
+        q = QUANTITIES[name if name in QUANTITIES else f"metric:{name}"]
         assert var.dims == q.dims and var.attrs["units"] == q.units and var.attrs["long_name"] == q.long_name
     assert ds["position"].dims == ("time", "instance", "xyz")
     assert ds["aero_force"].dims == ("time", "instance", "wing", "aero_term", "xyz")

@@ -16,7 +16,7 @@ import warp as wp
 
 from .kernels.aerodynamics import rotational_coefficient_auto
 from .kernels.data import AeroTerms, ChordShape, Coefficients, Mode, Profile, device_types
-from .scene import MAX_HARMONICS, SCHEMA, Scene, SceneError
+from .scene import ANGLE_LAWS, MAX_HARMONICS, SCHEMA, STRAIN_LAWS, Scene, SceneError
 
 _PROFILE = {"none": Profile.NONE, "exp_saturating": Profile.EXP_SATURATING, "uniform": Profile.UNIFORM}
 _CHORD = {"uniform": ChordShape.UNIFORM, "elliptic": ChordShape.ELLIPTIC}
@@ -27,7 +27,7 @@ _COEF = {
     "wang2004": Coefficients.WANG,
     "thin_airfoil": Coefficients.THIN_AIRFOIL,
 }
-STRAINS = ("kinematics.torsion", "kinematics.bending_y", "kinematics.bending_z")
+STRAINS = STRAIN_LAWS
 STRAIN_FIELDS = ("torsion", "bend_y", "bend_z")  # their names in the device model
 
 
@@ -210,7 +210,7 @@ class Model:
                 raise SceneError(f"'{base}.higher_*' amplitude and phase lists differ in length")
             return _law_coefficients(off, amps, phs, deg)
 
-        self.laws = {"flap": law("kinematics.flap", True), "pitch": law("kinematics.pitch", True)}
+        self.laws = {base.split(".")[1]: law(base, True) for base in ANGLE_LAWS}  # flap, pitch
         for base, name in zip(STRAINS, STRAIN_FIELDS):
             self.laws[name] = law(base, False)
             A[f"{name}_alpha1"] = val(f"{base}.alpha1")

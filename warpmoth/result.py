@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from .metrics import METRICS
 from .scene import SCHEMA, Scene
 
 # per-record arrays [T, B, ...] of a Result, by name (the Recorder stacks the Observation fields of these names)
@@ -121,10 +122,21 @@ QUANTITIES: dict[str, Quantity] = {
     "node_chord": Quantity(("node_instance", "node"), "m", "chord at the nodes"),
     "leading_edge_radius": Quantity(("node_instance",), "m", "leading-edge radius"),
 }
+# the per-instance flight metrics of Result.metrics (``metric:<name>`` in trajectory.npz), from warpmoth.metrics
+QUANTITIES.update(
+    {
+        f"metric:{k}": Quantity(("instance", "xy") if k.endswith("_xy_N") else ("instance",), u, name)
+        for k, (name, u) in {
+            **METRICS,
+            "mean_horizontal_force_xy_N": ("mean horizontal (world x, y) aerodynamic force", "N"),
+        }.items()
+    }
+)
 
 # labels of the component dimensions (coordinates of :meth:`Result.to_xarray`)
 COMPONENTS: dict[str, tuple[str, ...]] = {
     "xyz": ("x", "y", "z"),
+    "xy": ("x", "y"),
     "quat": ("w", "x", "y", "z"),
     "screw": ("linear_x", "linear_y", "linear_z", "angular_x", "angular_y", "angular_z"),
     "wing": ("right", "left"),
@@ -144,6 +156,8 @@ SUMMARY_UNITS: dict[str, str] = {
     "weight_N": "N",
     "mean_lift_components_N": "N",
     "mean_horizontal_force_N": "N",
+    "mean_horizontal_force_xy_N": "N",
+    "lift_per_power_N_per_W": "N/W",
     "mean_aerodynamic_power_W": "W",
     "mean_mechanical_power_W": "W",
     "mean_flapping_power_W": "W",
@@ -238,6 +252,8 @@ class Result:
     wall_time: float = 0.0
     # who, when, where: warpmoth/warp versions, device, created_utc (make_provenance) and the run's arguments
     provenance: dict[str, Any] = field(default_factory=dict)
+    # per-instance flight metrics from the device accumulator (warpmoth.metrics: the same definitions as scans)
+    metrics: dict[str, np.ndarray] = field(default_factory=dict)
     # per-record node data of selected instances (record_nodes): world poses, chord, Lambda
     node_instances: np.ndarray | None = None  # [K] instance indices
     node_R: np.ndarray | None = None  # [T, K, 2, N, 3, 3] section frames (s, n, a) in the world
@@ -256,6 +272,8 @@ class Result:
             out.update(snapshot_time=self.snapshot_time, internal_wrench=self.internal_wrench, node_x=self.node_x)
         for k, v in self.params.items():
             out[f"param:{k}"] = v
+        for k, v in self.metrics.items():
+            out[f"metric:{k}"] = v
         return out
 
     def metadata(self) -> dict[str, Any]:
@@ -334,6 +352,7 @@ class Result:
         if "run" in meta:
             prov["run"] = json.loads(meta["run"])
         params = {k.split(":", 1)[1]: data.pop(k) for k in list(data) if k.startswith("param:")}
+        kw_metrics = {k.split(":", 1)[1]: data.pop(k) for k in list(data) if k.startswith("metric:")}
         names = {f.name for f in fields(cls)}
         kw = {k: v for k, v in data.items() if k in names}
         g = np.asarray(scene["environment.gravity"], dtype=np.float64)
@@ -346,6 +365,7 @@ class Result:
             params=params,
             frequency=np.asarray(f, dtype=np.float64),
             provenance=prov,
+            metrics=kw_metrics,
             **kw,
         )
 
@@ -377,6 +397,9 @@ class Result:
             if v.ndim != len(q.dims):  # pragma: no cover - a shape this table does not know
                 raise ValueError(f"Result.{k}: shape {v.shape} does not match the dims {q.dims}")
             data[k] = xr.Variable(q.dims, v, attrs={"units": q.units, "long_name": q.long_name})
+        for k, v in self.metrics.items():  # per-instance flight metrics (warpmoth.metrics)
+            q = QUANTITIES[f"metric:{k}"]
+            data[k] = xr.Variable(q.dims, np.asarray(v), attrs={"units": q.units, "long_name": q.long_name})
         coords = {
             "instance": ("instance", np.arange(B)),
             "step": ("time", np.asarray(self.record_steps), {"units": "1", "long_name": "step number of the record"}),
@@ -445,22 +468,40 @@ class Result:
         Units: :data:`SUMMARY_UNITS` (also in the key names)."""
         weight = self.total_mass * np.linalg.norm(self.gravity, axis=-1)
         Fz = self.aero_force[..., 2].sum(axis=2)  # [T, B, 3] per component
-        lift = self.period_mean(Fz.sum(-1))
         one = lambda x: self._per_instance(x, squeeze)  # noqa: E731
+        m = self.metrics or self._metrics_from_records(weight)
         out = {
-            "mean_lift_N": one(lift),
-            "lift_to_weight": one(lift / np.where(weight > 0, weight, np.nan)),
+            "mean_lift_N": one(m["mean_lift_N"]),
+            "lift_to_weight": one(m["lift_to_weight"]),
             "weight_N": one(weight),
             "mean_lift_components_N": {
                 k: one(self.period_mean(Fz[..., i])) for i, k in enumerate(("stationary", "rotational", "added_mass"))
             },
-            "mean_horizontal_force_N": one(self.period_mean(self.aero_force[..., :2].sum(axis=(2, 3)))),
-            "mean_aerodynamic_power_W": one(-self.period_mean(self.aero_power.sum(-1))),
-            "mean_mechanical_power_W": one(self.period_mean(self.joint_power.sum(-1))),
+            "mean_horizontal_force_N": one(m["mean_horizontal_force_N"]),
+            "mean_horizontal_force_xy_N": one(m["mean_horizontal_force_xy_N"]),
+            "mean_aerodynamic_power_W": one(m["mean_aerodynamic_power_W"]),
+            "mean_mechanical_power_W": one(m["mean_mechanical_power_W"]),
+            "lift_per_power_N_per_W": one(m["lift_per_power_N_per_W"]),
             "mean_flapping_power_W": one(self.period_mean(self.joint_power[..., 0])),
             "mean_positive_mechanical_power_W": one(self.period_mean(np.maximum(self.joint_power.sum(-1), 0))),
         }
         return out
+
+    def _metrics_from_records(self, weight) -> dict[str, np.ndarray]:
+        """The metrics' period means from the records on the host (a Result built without the device accumulator):
+        the same quadrature as the accumulator (:func:`period_weights_from_steps`)."""
+        lift = self.period_mean(self.lift)
+        mech = self.period_mean(self.joint_power.sum(-1))
+        fxy = self.period_mean(self.aero_force[..., :2].sum(axis=(2, 3)))
+        return {
+            "mean_lift_N": lift,
+            "lift_to_weight": lift / np.where(weight > 0, weight, np.nan),
+            "mean_horizontal_force_N": np.linalg.norm(fxy, axis=-1),
+            "mean_horizontal_force_xy_N": fxy,
+            "mean_aerodynamic_power_W": -self.period_mean(self.aero_power.sum(-1)),
+            "mean_mechanical_power_W": mech,
+            "lift_per_power_N_per_W": lift / np.where(mech != 0, mech, np.nan),
+        }
 
     def summary(self, squeeze: bool = True) -> dict[str, Any]:
         """Key scalar results per instance, with units in the key names (and in :data:`SUMMARY_UNITS`).

@@ -42,6 +42,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from .metrics import METRICS as _METRIC_DEFS
 from .scene import SCHEMA, SceneError, coerce_value, load_scene
 
 try:
@@ -49,31 +50,9 @@ try:
 except ModuleNotFoundError:  # pragma: no cover
     import tomli as tomllib
 
-METRICS = {
-    "mean_lift_N": "mean vertical aerodynamic force over the periods after the first (N)",
-    "lift_to_weight": "mean lift / weight",
-    "mean_horizontal_force_N": "norm of the mean horizontal aerodynamic force (N)",
-    "mean_aerodynamic_power_W": "mean power given to the air (W)",
-    "mean_mechanical_power_W": "mean actuation power: flapping joints + strain field + root pitch (W)",
-    "lift_per_power_N_per_W": "mean lift / mean mechanical power (N/W)",
-    "peak_flapping_torque_Nm": "max |tau_j| over time and wings (N m)",
-    "peak_torsion_torque_Nm": "max |Lambda_s| over time, span and wings (N m)",
-    "displacement_m": "thorax displacement after P periods (m)",
-    "attitude_change_deg": "rotation angle between the initial and final thorax attitude (deg)",
-}
-# units of the metrics (attribute ``units`` of each metric in a store; METRICS gives their ``long_name``)
-METRIC_UNITS = {
-    "mean_lift_N": "N",
-    "lift_to_weight": "1",
-    "mean_horizontal_force_N": "N",
-    "mean_aerodynamic_power_W": "W",
-    "mean_mechanical_power_W": "W",
-    "lift_per_power_N_per_W": "N/W",
-    "peak_flapping_torque_Nm": "N m",
-    "peak_torsion_torque_Nm": "N m",
-    "displacement_m": "m",
-    "attitude_change_deg": "deg",
-}
+# per-design metrics: one definition each, in warpmoth.metrics (long_name, units)
+METRICS = {k: v[0] for k, v in _METRIC_DEFS.items()}
+METRIC_UNITS = {k: v[1] for k, v in _METRIC_DEFS.items()}
 # the variables of a store that are not metrics (nor parameters): per-design status and bookkeeping
 FLAG_VARIABLES = {
     "status": "0 ok; k > 0 diverged at step k; -1 parameters refused by the scene rules",
@@ -305,21 +284,8 @@ def sampler_description(sampling: str) -> str:
 
 
 def _metrics(m: dict, spec: ScanSpec) -> dict[str, np.ndarray]:
-    """The spec's metrics from Simulator.run_metrics output."""
-    lift, mech = m["mean_lift_N"], m["mean_mechanical_power_W"]
-    out = {
-        "mean_lift_N": lift,
-        "lift_to_weight": lift / np.where(m["weight_N"] > 0, m["weight_N"], np.nan),
-        "mean_horizontal_force_N": np.linalg.norm(m["mean_horizontal_force_N"], axis=-1),
-        "mean_aerodynamic_power_W": m["mean_aerodynamic_power_W"],
-        "mean_mechanical_power_W": mech,
-        "lift_per_power_N_per_W": lift / np.where(mech != 0, mech, np.nan),
-        "peak_flapping_torque_Nm": m["peak_flapping_torque_Nm"],
-        "peak_torsion_torque_Nm": m["peak_torsion_torque_Nm"],
-        "displacement_m": np.linalg.norm(m["displacement_m"], axis=-1),
-        "attitude_change_deg": m["attitude_change_deg"],
-    }
-    return {k: np.asarray(out[k], dtype=np.float64) for k in spec.metrics}
+    """The spec's metrics from Simulator.run_metrics output (definitions: warpmoth.metrics)."""
+    return {k: np.asarray(m[k], dtype=np.float64) for k in spec.metrics}
 
 
 def worker_device(devices: list[str], dask_worker=None) -> str:

@@ -26,6 +26,10 @@ import numpy as np
 
 from .errors import SceneError
 
+# the time laws of a scene: two angles (deg) and the three imposed angular strains (profile x h(t))
+ANGLE_LAWS = ("kinematics.flap", "kinematics.pitch")
+STRAIN_LAWS = ("kinematics.torsion", "kinematics.bending_y", "kinematics.bending_z")
+TIME_LAWS = ANGLE_LAWS + STRAIN_LAWS
 MAX_HARMONICS = 3  # Fourier harmonics per time law (the paper's laws use the first one)
 
 
@@ -412,13 +416,7 @@ def _validate(flat: dict[str, Any]) -> dict[str, Any]:
     for k, s in SCHEMA.items():
         if k not in out:
             out[k] = copy.deepcopy(s.default)
-    for base in (
-        "kinematics.flap",
-        "kinematics.pitch",
-        "kinematics.torsion",
-        "kinematics.bending_y",
-        "kinematics.bending_z",
-    ):
+    for base in TIME_LAWS:
         ak = f"{base}.higher_amplitude_deg" if f"{base}.higher_amplitude_deg" in SCHEMA else f"{base}.higher_amplitude"
         pk = f"{base}.higher_phase_deg"
         if len(out[ak]) != len(out[pk]):

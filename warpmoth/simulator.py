@@ -29,6 +29,7 @@ from .kernels import backward_sweep, forward_sweep, scalar_types, thorax_dynamic
 from .kernels.data import Mode, device_types
 from .kernels.metrics import metrics
 from .kernels.spatial import load_kernels
+from .metrics import metrics_from_sums
 from .model import Model
 from .recorder import Recorder
 from .result import Result, make_provenance, period_weights_from_steps  # noqa: F401  (Result re-exported)
@@ -379,8 +380,9 @@ class Simulator:
         return o
 
     def run_metrics(self, periods: float, record_every: int = 1, use_graph: bool = True) -> dict[str, np.ndarray]:
-        """Scan metrics per instance accumulated on the device at the records (no host copy per record): means over
-        the whole periods after the first (Simpson weights, as ``Result.period_mean``), maxima, displacement, status."""
+        """The metrics of :data:`warpmoth.metrics.METRICS` per instance, accumulated on the device at the records (no
+        host copy per record; the same accumulator and definitions as ``run``'s ``Result.metrics``), plus
+        ``weight_N`` and ``status``."""
         nsteps, rec_steps = self._record_steps(periods, record_every)
         w = period_weights_from_steps(rec_steps, self.model.steps_per_period)
         B = self.model.batch
@@ -400,23 +402,13 @@ class Simulator:
                 inputs=[self.model_data, self.S(float(w[k])), a.data, self._obs_sweep, self._obs, self._lam],
                 outputs=[acc],
             )
-        A = {k: v.astype(np.float64) for k, v in _struct_numpy(acc).items()}
+        A = _struct_numpy(acc)
         last = a.numpy()
         g = np.linalg.norm(self.model.value("environment.gravity"), axis=-1)
-        wsum = A["weight"]
-        q0, q1 = first["q"], last["q"]
-        return {
-            "mean_lift_N": A["lift"] / wsum,
-            "weight_N": self.model.total_mass * g,
-            "mean_horizontal_force_N": np.stack([A["force_x"], A["force_y"]], -1) / wsum[:, None],
-            "mean_aerodynamic_power_W": -A["power_air_to_wings"] / wsum,
-            "mean_mechanical_power_W": A["power_mechanical"] / wsum,
-            "peak_flapping_torque_Nm": A["peak_flapping_torque"],
-            "peak_torsion_torque_Nm": A["peak_torsion_torque"],
-            "displacement_m": last["p"] - first["p"],
-            "attitude_change_deg": np.degrees(2 * np.arccos(np.clip(np.abs((q0 * q1).sum(-1)), 0, 1))),
-            "status": _flag_nonfinite_metrics(last["status"], np.stack(list(A.values()), axis=1), nsteps),
-        }
+        out = metrics_from_sums(A, self.model.total_mass * g, first, last)
+        out["weight_N"] = self.model.total_mass * g
+        out["status"] = _flag_nonfinite_metrics(last["status"], np.stack(list(A.values()), axis=1), nsteps)
+        return out
 
     def _record_steps(self, periods, record_every):
         if not (isinstance(periods, (int, float)) and math.isfinite(periods) and periods > 0):
@@ -554,8 +546,8 @@ class Simulator:
         if initial is not None:
             self._check_initial(initial)
         rec = Recorder(rec_steps, snap, record_nodes)
-        peak = np.zeros((B, 3))
-        acc = allocate(self.types.MetricSums, self.device, B)  # device-side running maxima of Lambda
+        weights = period_weights_from_steps(rec_steps, self.model.steps_per_period)
+        acc = allocate(self.types.MetricSums, self.device, B)  # the metrics' accumulator (as run_metrics)
         a = State(B, self.device, self.S)
         a.assign(initial if initial is not None else self.initial_state())
         bar = _progress(progress, nsteps)
@@ -572,7 +564,9 @@ class Simulator:
                     rec.extend({k[4:]: v for k, v in chunk.items() if k.startswith("rec:")})
                     for f in STATE_FIELDS:
                         getattr(a, f).assign(chunk[f"state:{f}"])
-                    step, start_ri, peak = int(chunk["step"]), int(chunk["next_record"]), chunk["peak"].copy()
+                    for f in acc._cls.vars:
+                        getattr(acc, f).assign(chunk[f"sums:{f}"])
+                    step, start_ri = int(chunk["step"]), int(chunk["next_record"])
                 self.resumed_from_step = step
         since = rec.lengths()
         for ri, target in enumerate(rec_steps):
@@ -589,7 +583,7 @@ class Simulator:
                 self.k_met.accumulate_metrics,
                 dim=B,
                 device=self.device,
-                inputs=[self.model_data, self.S(0.0), a.data, self._obs_sweep, self._obs, self._lam],
+                inputs=[self.model_data, self.S(float(weights[ri])), a.data, self._obs_sweep, self._obs, self._lam],
                 outputs=[acc],
             )
             rec.record(ri, o, self._node_world(a, o) if record_nodes is not None else None)
@@ -602,13 +596,14 @@ class Simulator:
                         **{f"state:{f}": st[f] for f in STATE_FIELDS},
                         "step": np.array(step),
                         "next_record": np.array(ri + 1),
-                        "peak": np.maximum(peak, self._peak_lambda(acc)),
+                        **{f"sums:{f}": v for f, v in _struct_numpy(acc).items()},
                     }
                 )
                 since = rec.lengths()
             if stop:
                 raise RunInterrupted(f"stopped after {ri + 1} records (test hook)")
-        peak = np.maximum(peak, self._peak_lambda(acc))
+        peak = self._peak_lambda(acc)
+        sums = _struct_numpy(acc)
         node_chord = lead_r = None
         if record_nodes is not None:
             from .model import chord_at
@@ -632,6 +627,12 @@ class Simulator:
                 "run": {"periods": periods, "record_every": record_every, "batch": B, "snapshots": sorted(snap)},
             },
         )
+        g = np.linalg.norm(self.model.value("environment.gravity"), axis=-1)
+        first = {"p": res.position[0], "q": res.quaternion[0]}
+        last = {"p": res.position[-1], "q": res.quaternion[-1]}
+        res.metrics = metrics_from_sums(sums, self.model.total_mass * g, first, last)
+        for v in res.metrics.values():  # a diverged instance has no metrics (its records end frozen)
+            v[res.status != 0] = np.nan
         if ck is not None and not keep_checkpoint:
             ck.remove()
         return res
