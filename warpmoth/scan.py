@@ -116,9 +116,10 @@ class ScanSpec:
         unknown = set(d) - SPEC_KEYS
         if unknown:
             raise SceneError(f"scan spec: unknown key(s) {sorted(unknown)}; allowed: {sorted(SPEC_KEYS)}")
-        spec = cls(**{k: v for k, v in d.items()})
-        spec.validate()
-        return spec
+        return cls(**{k: v for k, v in d.items()})  # validated on construction
+
+    def __post_init__(self):
+        self.validate()
 
     def validate(self):
         def bad(key, rule):

@@ -47,32 +47,62 @@ class Spec:
     auto: bool = False  # the string "auto" is also allowed (resolved per instance by the model)
 
 
-def _pos(x):
-    return x > 0
+@dataclass(frozen=True)
+class Bounds:
+    """A range rule as data: the check and the message's words come from the same numbers."""
+
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    hi_open: bool = False
+    each: bool = False  # for vectors: every component
+
+    def __call__(self, x) -> bool:
+        return all(self._ok(float(v)) for v in (x if self.each else [x]))
+
+    def _ok(self, v: float) -> bool:
+        if self.lo is not None and (v <= self.lo if self.lo_open else v < self.lo):
+            return False
+        if self.hi is not None and (v >= self.hi if self.hi_open else v > self.hi):
+            return False
+        return True
+
+    def text(self, what: str) -> str:
+        """E.g. 'a number > 0', 'an integer in [4, 10000000]', '3 numbers > 0'."""
+        f = lambda x: f"{x:g}" if isinstance(x, float) else str(x)  # noqa: E731
+        if self.lo is not None and self.hi is not None:
+            return f"{what} in {'(' if self.lo_open else '['}{f(self.lo)}, {f(self.hi)}{')' if self.hi_open else ']'}"
+        if self.lo is not None:
+            return f"{what} {'>' if self.lo_open else '>='} {f(self.lo)}"
+        if self.hi is not None:
+            return f"{what} {'<' if self.hi_open else '<='} {f(self.hi)}"
+        return f"any finite {what.split(' ', 1)[1]}" if " " in what else what
 
 
-def _nonneg(x):
-    return x >= 0
+_pos = Bounds(lo=0.0, lo_open=True)
+_nonneg = Bounds(lo=0.0)
+_fraction = Bounds(0.0, 1.0)
+_angle180 = Bounds(-180.0, 180.0)
 
 
 def _any(_x):
     return True
 
 
-def _fraction(x):
-    return 0.0 <= x <= 1.0
-
-
-def _angle180(x):
-    return abs(x) <= 180.0
-
-
-def _F(default, doc, unit="", check=_any, rule="any finite number", per_instance=True):
+def _F(default, doc, unit="", check=_any, rule=None, per_instance=True):
+    if rule is None:
+        rule = check.text("a number") if isinstance(check, Bounds) else "any finite number"
     return Spec("float", default, doc, unit, per_instance, check, rule)
 
 
-def _V3(default, doc, unit="", check=_any, rule="3 finite numbers", per_instance=True):
+def _V3(default, doc, unit="", check=_any, rule=None, per_instance=True):
+    if rule is None:
+        rule = check.text("3 numbers") if isinstance(check, Bounds) else "3 finite numbers"
     return Spec("vec3", default, doc, unit, per_instance, check, rule)
+
+
+def _I(default, doc, bounds: Bounds):
+    return Spec("int", default, doc, "", False, bounds, bounds.text("an integer"))
 
 
 def _V6(default, doc, unit="", per_instance=True):
@@ -91,10 +121,8 @@ def _law(prefix: str, what: str, amp_default: float, unit: str, amp_key="amplitu
     """Keys of a time law  offset + sum_n A_n sin(n w t - phi_n)  (first harmonic + higher ones)."""
     d = {}
     if amp_key == "amplitude_deg":
-        d[f"{prefix}.offset_deg"] = _F(0.0, f"{what}: constant offset", "deg", _angle180, "a number in [-180, 180]")
-        d[f"{prefix}.amplitude_deg"] = _F(
-            amp_default, f"{what}: first-harmonic amplitude", "deg", _angle180, "a number in [-180, 180]"
-        )
+        d[f"{prefix}.offset_deg"] = _F(0.0, f"{what}: constant offset", "deg", _angle180)
+        d[f"{prefix}.amplitude_deg"] = _F(amp_default, f"{what}: first-harmonic amplitude", "deg", _angle180)
     d[f"{prefix}.phase_deg"] = _F(0.0, f"{what}: phase lag of the first harmonic, sin(w t - phase)", "deg")
     d[f"{prefix}.higher_amplitude" + ("_deg" if amp_key == "amplitude_deg" else "")] = _L(
         f"{what}: amplitudes of harmonics 2..{MAX_HARMONICS}", unit
@@ -112,7 +140,7 @@ def _strain(prefix: str, what: str, profile: str, alpha1: float, alpha2: float, 
             "uniform = alpha1",
         ),
         f"{prefix}.alpha1": _F(alpha1, f"{what}: profile magnitude alpha1", "rad/m"),
-        f"{prefix}.alpha2": _F(alpha2, f"{what}: profile rate alpha2", "1/m", _pos, "a number > 0"),
+        f"{prefix}.alpha2": _F(alpha2, f"{what}: profile rate alpha2", "1/m", _pos),
     }
     d.update(_law(prefix, f"{what} time law h(t)", 1.0, "", amp_key="none"))
     d[f"{prefix}.phase_deg"] = _F(phase, f"{what}: phase lag phi of h(t) = sin(w t - phi)", "deg")
@@ -121,9 +149,7 @@ def _strain(prefix: str, what: str, profile: str, alpha1: float, alpha2: float, 
 
 SCHEMA: dict[str, Spec] = {
     "environment.gravity": _V3([0.0, 0.0, -9.81], "gravity vector in the world frame (z up)", "m/s^2"),
-    "environment.air_density": _F(
-        1.2, "air density (0 switches aerodynamics off exactly)", "kg/m^3", _nonneg, "a number >= 0"
-    ),
+    "environment.air_density": _F(1.2, "air density (0 switches aerodynamics off exactly)", "kg/m^3", _nonneg),
     "environment.wind": _V3([0.0, 0.0, 0.0], "uniform wind velocity in the world frame", "m/s"),
     "aerodynamics.coefficients": _C(
         "dickinson1999",
@@ -145,20 +171,19 @@ SCHEMA: dict[str, Spec] = {
         auto=True,
     ),
     "aerodynamics.center_chord_fraction": _F(
-        0.25, "aerodynamic centre, chord fraction from the leading edge", "", _fraction, "a number in [0, 1]"
+        0.25, "aerodynamic centre, chord fraction from the leading edge", "", _fraction
     ),
     "aerodynamics.stationary": Spec(
         "bool", True, "stationary (translational) lift and drag on", "", False, None, "true or false"
     ),
     "aerodynamics.rotational": Spec("bool", True, "rotational circulation on", "", False, None, "true or false"),
     "aerodynamics.added_mass": Spec("bool", True, "flat-plate added mass on", "", False, None, "true or false"),
-    "thorax.mass": _F(1.62e-3, "thorax mass", "kg", _pos, "a number > 0"),
+    "thorax.mass": _F(1.62e-3, "thorax mass", "kg", _pos),
     "thorax.semi_axes": _V3(
         [0.020, 0.005, 0.005],
         "ellipsoid semi-axes along thorax x (forward), y (left), z (up)",
         "m",
-        lambda v: all(x > 0 for x in v),
-        "3 numbers > 0",
+        Bounds(lo=0.0, lo_open=True, each=True),
     ),
     "thorax.mode": _C(
         "free",
@@ -166,24 +191,21 @@ SCHEMA: dict[str, Spec] = {
         "free flight; tethered = thorax held fixed; prescribed = thorax moves at the constant body twist "
         "initial.twist (a screw motion); the last two report the holding wrench",
     ),
-    "wing.span": _F(0.055, "leading-edge length l", "m", _pos, "a number > 0"),
+    "wing.span": _F(0.055, "leading-edge length l", "m", _pos),
     "wing.chord.shape": _C(
         "elliptic",
         ("elliptic", "uniform"),
         "chord distribution c(X): elliptic = c_max sqrt(1-(2X/l-1)^2), uniform = c_max",
     ),
-    "wing.chord.max": _F(0.030, "maximum chord c_max", "m", _pos, "a number > 0"),
-    "wing.mass": _F(0.09e-3, "mass of one wing (leading edge + membrane)", "kg", _pos, "a number > 0"),
+    "wing.chord.max": _F(0.030, "maximum chord c_max", "m", _pos),
+    "wing.mass": _F(0.09e-3, "mass of one wing (leading edge + membrane)", "kg", _pos),
     "wing.leading_edge.mass_fraction": _F(
         0.3,
         "share of the wing mass in the leading edge (rest: membrane, uniform areal density)",
         "",
         _fraction,
-        "a number in [0, 1]",
     ),
-    "wing.leading_edge.radius": _F(
-        0.5e-3, "leading-edge radius (section rotational inertia of the rod)", "m", _nonneg, "a number >= 0"
-    ),
+    "wing.leading_edge.radius": _F(0.5e-3, "leading-edge radius (section rotational inertia of the rod)", "m", _nonneg),
     "wing.root_position": _V3(
         [0.0, -0.005, 0.0], "right-wing root in the thorax frame (left wing mirrored, y -> -y)", "m"
     ),
@@ -192,9 +214,8 @@ SCHEMA: dict[str, Spec] = {
         "tilt of the flapping axis about thorax y (0: flapping axis = thorax z)",
         "deg",
         _angle180,
-        "a number in [-180, 180]",
     ),
-    "kinematics.flap.frequency": _F(25.0, "flapping frequency f (w = 2 pi f)", "Hz", _pos, "a number > 0"),
+    "kinematics.flap.frequency": _F(25.0, "flapping frequency f (w = 2 pi f)", "Hz", _pos),
     **_law("kinematics.flap", "flapping angle r(t) (eq 1-4)", 60.0, "deg"),
     **_law(
         "kinematics.pitch", "root pitch (feathering) angle about the span axis, before the leading edge", 0.0, "deg"
@@ -204,18 +225,10 @@ SCHEMA: dict[str, Spec] = {
     **_strain(
         "kinematics.bending_z", "bending strain K_Z, flexion in the stroke plane (eq 16)", "none", 0.0, 100.0, 0.0
     ),
-    "numerics.nodes": Spec(
-        "int",
-        32,
-        "cross-sections N per wing (nodes of the spatial grid, root and tip included)",
-        "",
-        False,
-        lambda n: 2 <= n <= 4096,
-        "an integer in [2, 4096]",
+    "numerics.nodes": _I(
+        32, "cross-sections N per wing (nodes of the spatial grid, root and tip included)", Bounds(2, 4096)
     ),
-    "numerics.steps_per_period": Spec(
-        "int", 200, "time steps per flapping period (RK4)", "", False, lambda n: 4 <= n <= 10_000_000, "an integer >= 4"
-    ),
+    "numerics.steps_per_period": _I(200, "time steps per flapping period (RK4)", Bounds(4, 10_000_000)),
     "numerics.precision": _C("float64", ("float64", "float32"), "floating-point precision of the kernels"),
     "initial.position": _V3([0.0, 0.0, 0.0], "initial thorax position", "m"),
     "initial.euler_deg": _V3([0.0, 0.0, 0.0], "initial thorax attitude: roll, pitch, yaw (ZYX order)", "deg"),
