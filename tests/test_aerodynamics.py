@@ -141,7 +141,7 @@ def test_added_mass_of_plate_accelerated_normal_to_itself(hawkmoth):
     st = set_state(sim, [0, 0, 0], [1, 0, 0, 0], np.zeros(6), 0.0)
     acc = 3.0
     o = sim.observe(st, internal_wrench=True, prescribed_acceleration=[acc, 0, 0, 0, 0, 0])
-    F, M = sim._aero_world(st.numpy(), o)
+    F = o.aero_force
     X = sim.model.node_positions()[0]
     l, cmax = sc["wing.span"], sc["wing.chord.max"]
     c = cmax * np.sqrt(np.maximum(1 - (2 * X / l - 1) ** 2, 0))

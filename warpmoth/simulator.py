@@ -25,6 +25,7 @@ import warp as wp
 
 from .checkpoint import RunCheckpoint
 from .errors import DeviceError
+from .frames import aero_world, euler_zyx_to_quat, node_world, quat_to_matrix  # noqa: F401
 from .kernels import backward_sweep, forward_sweep, scalar_types, thorax_dynamics
 from .kernels.data import Mode, device_types
 from .kernels.metrics import metrics
@@ -61,34 +62,6 @@ def _check_device(device: str) -> str:
     if device != "cuda" and device not in names:
         raise DeviceError(f"device = {device!r}: must be one of {', '.join(names + ['cuda'])}")
     return device
-
-
-def euler_zyx_to_quat(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """(w, x, y, z) of R = Rz(yaw) Ry(pitch) Rx(roll)."""
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return np.array(
-        [
-            cr * cp * cy + sr * sp * sy,
-            sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy,
-        ]
-    )
-
-
-def quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    """Rotation matrices [..., 3, 3] of unit quaternions (w, x, y, z) [..., 4]."""
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        -2,
-    )
 
 
 def allocate(struct, device, batch: int, nodes: int = 1, **shapes):
@@ -360,7 +333,7 @@ class Simulator:
                 o.internal_wrench = lam.field.numpy().copy()
             o.internal_wrench_root = lam.root.numpy().copy()
             o.added_mass_root = lam.added_mass_wrench.numpy().copy()
-            o.aero_force, o.aero_moment = self._aero_world(st, o)
+            o.aero_force, o.aero_moment = aero_world(st["q"], o)
             o.aero_power = np.stack(
                 [
                     sw.power_stationary.numpy().copy().sum(1),
@@ -424,6 +397,11 @@ class Simulator:
         rec_steps = sorted(set(range(0, nsteps + 1, record_every)) | {nsteps} | set(range(0, nsteps + 1, spp)))
         return nsteps, rec_steps
 
+    def _node_world(self, state: State, obs: Observation):
+        """World frames and points of the nodes from the last observation's sweep (:func:`frames.node_world`)."""
+        st = state.numpy()
+        return node_world(st["p"], st["q"], obs, self._obs_sweep.node_R.numpy(), self._obs_sweep.node_p.numpy())
+
     def node_kinematics(self, state: State, prescribed_acceleration=None) -> dict[str, np.ndarray]:
         """World poses, body twists and accelerations of every node [B, 2, N] (eqs 17-19) at the state's time."""
         obs = self.observe(state, prescribed_acceleration=prescribed_acceleration)
@@ -474,31 +452,6 @@ class Simulator:
                 f"initial: instance {i} has the quaternion {q[i].tolist()}: must be a unit quaternion "
                 "(w, x, y, z), e.g. from Simulator.initial_state()"
             )
-
-    @staticmethod
-    def _aero_world(st: dict, o: Observation):
-        """Aerodynamic force [B,2,3(stat,rot,add),3] (world axes) and moment about the thorax centre (world axes)."""
-        F = np.stack([o.aero_stationary_root, o.aero_rotational_root, o.added_mass_root], axis=2).astype(np.float64)
-        Rj, Pj = o.joint_R.astype(np.float64), o.joint_P.astype(np.float64)
-        R_o = quat_to_matrix(st["q"].astype(np.float64))
-        f_t = np.einsum("bwij,bwcj->bwci", Rj, F[..., :3])
-        m_t = np.einsum("bwij,bwcj->bwci", Rj, F[..., 3:]) + np.cross(Pj[:, :, None, :], f_t)
-        return np.einsum("bij,bwcj->bwci", R_o, f_t), np.einsum("bij,bwcj->bwci", R_o, m_t)
-
-    def _node_world(self, state: State, obs: Observation):
-        """World frames [B,2,N,3,3] and points [B,2,N,3] of the nodes from the last observation's sweep (eq 1, 17)."""
-        sw = self._obs_sweep
-        st = state.numpy()
-        R_o = quat_to_matrix(st["q"].astype(np.float64))  # [B,3,3]
-        Rj, Pj = obs.joint_R.astype(np.float64), obs.joint_P.astype(np.float64)  # [B,2,3,3], [B,2,3]
-        Rn, pn = sw.node_R.numpy().astype(np.float64), sw.node_p.numpy().astype(np.float64)
-        R_w = np.einsum("bij,bwjk,bwnkl->bwnil", R_o, Rj, Rn)
-        p_w = (
-            st["p"][:, None, None, :]
-            + np.einsum("bij,bwj->bwi", R_o, Pj)[:, :, None, :]
-            + np.einsum("bij,bwjk,bwnk->bwni", R_o, Rj, pn)
-        )
-        return R_w, p_w
 
     # ------------------------------------------------------------------ run
     def run(
