@@ -17,6 +17,7 @@ import pytest
 
 import warpmoth
 from warpmoth.cli import main
+from warpmoth.errors import ScanSpecError
 from warpmoth.scene import SceneError
 
 xr = pytest.importorskip("xarray")
@@ -156,7 +157,7 @@ def test_cli_verify_reports_and_repairs(reference, tmp_path, capsys):
 def test_second_writer_is_refused_with_a_clear_message(tmp_path):
     store = tmp_path / "s.zarr"
     with ScanStore(store).lock():  # another writer holds the store
-        with pytest.raises(SceneError, match="being written by another warpmoth process .*s.zarr.lock"):
+        with pytest.raises(ScanSpecError, match="being written by another warpmoth process .*s.zarr.lock"):
             run_scan(spec(), store)
     assert not store.exists()
 
@@ -224,7 +225,7 @@ def test_duplicate_scene_key_is_refused(tmp_path):
     ],
 )
 def test_scan_values_must_be_flat_numbers(rng, needle):
-    with pytest.raises(SceneError, match=needle):
+    with pytest.raises(ScanSpecError, match=needle):
         spec(params=(("wing.leading_edge.mass_fraction", rng),))
 
 
@@ -476,7 +477,7 @@ def test_store_naming_a_pickle_codec_is_refused_without_running_code(tmp_path, m
         (store / "mean_lift_N" / "c").mkdir()
         (store / "mean_lift_N" / "c" / "0").write_bytes(blob)
     for action in (lambda: ScanStore(store).open(), lambda: run_scan(spec(), store)):
-        with pytest.raises(SceneError, match="pickle.*refusing to open it"):
+        with pytest.raises(ScanSpecError, match="pickle.*refusing to open it"):
             action()
     assert main(["scan-plot", str(store), "--out", str(tmp_path / "p.png")]) == 2
     assert not marker.exists()

@@ -136,20 +136,20 @@ def test_nan_and_diverging_designs_are_flagged(tmp_path):
     ],
 )
 def test_bad_specs_are_named(params, needle):
-    with pytest.raises(warpmoth.SceneError, match=needle):
+    with pytest.raises(ValueError, match=needle):
         spec(parameters=params)
 
 
 def test_spec_level_errors(tmp_path):
-    with pytest.raises(warpmoth.SceneError, match="unknown key"):
+    with pytest.raises(warpmoth.ScanSpecError, match="unknown key"):
         ScanSpec.from_dict({**BASE, "parameters": {"wing.span": {"values": [0.05]}}, "sampels": 3})
-    with pytest.raises(warpmoth.SceneError, match="'values' lists need sampling = 'grid'"):
+    with pytest.raises(warpmoth.ScanSpecError, match="'values' lists need sampling = 'grid'"):
         ScanSpec.from_dict({**BASE, "sampling": "lhs", "samples": 4, "parameters": {"wing.span": {"values": [0.05]}}})
-    with pytest.raises(warpmoth.SceneError, match="'periods' = -1"):
+    with pytest.raises(warpmoth.ScanSpecError, match="'periods' = -1"):
         ScanSpec.from_dict({**BASE, "periods": -1, "parameters": {"wing.span": {"values": [0.05]}}})
     run_scan(spec(), tmp_path / "a.zarr")
     other = spec(parameters={"kinematics.torsion.phase_deg": {"values": [60.0, 90.0]}})
-    with pytest.raises(warpmoth.SceneError, match="different spec"):
+    with pytest.raises(warpmoth.ScanSpecError, match="different spec"):
         run_scan(other, tmp_path / "a.zarr")
 
 

@@ -39,7 +39,14 @@ from importlib.metadata import PackageNotFoundError as _NotFound  # noqa: E402
 from importlib.metadata import version as _version  # noqa: E402
 
 from . import errors  # noqa: E402
-from .errors import CheckpointError, DeviceError, ScanSpecError, SceneError, WarpmothError  # noqa: E402
+from .errors import (  # noqa: E402
+    CheckpointError,
+    DeviceError,
+    ResourceError,
+    ScanSpecError,
+    SceneError,
+    WarpmothError,
+)
 from .model import Model, per_instance_keys  # noqa: E402
 from .result import Result  # noqa: E402
 from .scene import SCHEMA, Scene, builtin_scenes, load_scene, parse_override  # noqa: E402
@@ -55,6 +62,7 @@ __all__ = [
     "DeviceError",
     "Model",
     "Observation",
+    "ResourceError",
     "Result",
     "SCHEMA",
     "ScanSpecError",

@@ -30,6 +30,64 @@ def check_not_symlink(path: Path, what: str = "output file") -> Path:
     return path
 
 
+def check_output_file(path, what: str = "output file") -> Path:
+    """Refuse, before any work, an output file that could not be written: a symbolic link, a folder, a folder that
+    does not exist or is not a folder, or one where no file can be created (probed with a temporary file, which
+    catches read-only file systems and /proc as well as permissions)."""
+    path = check_not_symlink(Path(path), what)
+    if path.is_dir():
+        raise SceneError(f"{what} '{path}' is a folder: give a file name")
+    folder = path.parent if str(path.parent) else Path(".")
+    check_writable_folder(folder, f"{what} '{path}': the folder")
+    return path
+
+
+def check_writable_folder(folder, what: str = "output folder") -> Path:
+    """Refuse a folder that does not exist, is not a folder or where no file can be created."""
+    folder = Path(folder)
+    if not folder.exists():
+        raise SceneError(f"{what} '{folder}' does not exist")
+    if not folder.is_dir():
+        raise SceneError(f"{what} '{folder}' is not a folder")
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=".warpmoth-probe-", dir=folder)
+        os.close(fd)
+        os.unlink(tmp)
+    except OSError as e:
+        raise SceneError(f"{what} '{folder}' is not writable ({e.strerror or e})") from None
+    return folder
+
+
+def make_output_folder(folder, what: str = "--out") -> Path:
+    """Create ``folder`` (and its parents) if needed and check that files can be written in it."""
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise SceneError(f"{what} '{folder}': exists and is not a folder")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise SceneError(f"{what} '{folder}': cannot create the folder ({e.strerror or e})") from None
+    return check_writable_folder(folder, what)
+
+
+# what matplotlib's Agg/vector backends write with its own dependencies (Pillow for jpeg/tiff/webp); not pgf (needs
+# LaTeX), gif or avif (Pillow plug-ins)
+PLOT_FORMATS = ("png", "pdf", "svg", "svgz", "eps", "ps", "jpg", "jpeg", "tif", "tiff", "webp")
+
+
+def plot_format(path, default: str = "png") -> str:
+    """The matplotlib format of an image path from its extension (``default`` without one), or a SceneError naming
+    the supported extensions."""
+    ext = Path(path).suffix[1:].lower()
+    if not ext:
+        return default
+    if ext not in PLOT_FORMATS:
+        raise SceneError(
+            f"output '{path}': unknown image extension '.{ext}' (supported: {', '.join('.' + f for f in PLOT_FORMATS)})"
+        )
+    return ext
+
+
 def fsync_dir(folder: Path):
     try:
         fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))

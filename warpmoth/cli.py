@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 import time
@@ -13,6 +14,7 @@ except ImportError:  # pragma: no cover
     click = None
 
 from .checkpoint import RunCheckpoint
+from .errors import WarpmothError
 from .scene import SceneError, load_scene, parse_override
 
 
@@ -90,7 +92,7 @@ if click is not None:
         The run is checkpointed in OUT/checkpoint/ (and OUT/checkpoint_tethered/ for the tethered twin); the
         checkpoints are removed only once every output is written, so the same command after an interruption resumes
         (or, if the simulation had finished, just writes the outputs)."""
-        from ._io import atomic_write_text, check_not_symlink, dumps_strict
+        from ._io import atomic_write_text, check_not_symlink, dumps_strict, make_output_folder
         from .simulator import Simulator
 
         sc = _scene(scene_name, sets)
@@ -99,23 +101,19 @@ if click is not None:
         ck, ck_t = outdir / "checkpoint", outdir / "checkpoint_tethered"
         twin = tethered and sc["thorax.mode"] == "free"
         # everything that could fail after the simulation is checked before it
-        for p in (traj_path, summary_path, ck, ck_t):
-            check_not_symlink(p)
         if outdir.exists() and not outdir.is_dir():
             raise SceneError(f"--out '{outdir}': exists and is not a folder")
+        for p in (traj_path, summary_path, ck, ck_t):
+            check_not_symlink(p)
         sim = Simulator(sc, batch=batch, device=device)
+        nsteps, _ = sim._record_count(periods, record_every)  # periods / record_every refused here, not mid-way
         nodes = None
         if usd:
             _check_usd_path(Path(usd))
             nodes = _instances(usd_instances, batch)
-            if fps < 0 or fps != fps:
-                raise SceneError(f"--fps = {fps}: must be >= 0")
-            if fps > 0:
-                record_every = max(1, int(round(1.0 / (fps * float(sim.model.dt[nodes[0]])))))
+            record_every = _fps_record_every(fps, float(sim.model.dt[nodes[0]]), nsteps, record_every)
         tsim = Simulator(sc.with_overrides({"thorax.mode": "tethered"}), batch=batch, device=device) if twin else None
-        outdir.mkdir(parents=True, exist_ok=True)
-        if not os.access(outdir, os.W_OK | os.X_OK):
-            raise SceneError(f"--out '{outdir}': the folder is not writable")
+        make_output_folder(outdir, "--out")
         if restart:
             for p in (ck, ck_t):
                 if p.exists():
@@ -186,6 +184,23 @@ def _run_resumable(sim, ck: Path, **kw):
     if step:
         click.echo(f"resumed from the checkpoint {ck} at step {step}")
     return res
+
+
+def _fps_record_every(fps: float, dt: float, nsteps: int, record_every: int) -> int:
+    """record_every of a USD frame rate (0: keep ``record_every``); refused if not finite or if it gives fewer than
+    two frames over the run's ``nsteps`` steps of ``dt`` seconds."""
+    if not (math.isfinite(fps) and fps >= 0):
+        raise SceneError(f"--fps = {fps}: must be a finite number >= 0 (0: one frame per recorded step)")
+    if fps == 0:
+        return record_every
+    prod = fps * dt
+    every = 1.0 / prod if prod > 0 else math.inf  # 1e-320 * dt underflows to 0, its inverse overflows
+    if not every <= nsteps:
+        raise SceneError(
+            f"--fps = {fps}: one frame every {every:.3g} time steps, fewer than two frames over the run "
+            f"({nsteps} steps of {dt:.3g} s): use --fps >= {1.0 / (nsteps * dt):.3g}"
+        )
+    return max(1, int(round(every)))
 
 
 def _check_usd_path(path: Path):
@@ -291,8 +306,14 @@ if click is not None:
         help="comma list, one Dask worker per device pinned to it, e.g. cuda:0,cuda:1 (a local cluster "
         "unless --scheduler is given)",
     )
+    @click.option(
+        "--scheduler-timeout",
+        default=5.0,
+        show_default=True,
+        help="seconds to wait for the --scheduler to answer before giving up",
+    )
     @click.option("--quiet", is_flag=True, help="no progress bar")
-    def scan(spec_file, out, verify, check_only, batch, device, scheduler, devices, quiet):
+    def scan(spec_file, out, verify, check_only, batch, device, scheduler, devices, scheduler_timeout, quiet):
         """Run (or resume) the design scan SPEC_FILE into the Zarr store OUT; or check and repair a store (--verify).
 
         A resume verifies every finished design (per-design checksums, coordinates) and recomputes what fails.  One
@@ -310,6 +331,8 @@ if click is not None:
             if spec_file is None or out is None:
                 raise SceneError("scan: give SPEC_FILE and --out STORE (or --verify STORE to check a store)")
             spec = ScanSpec.from_toml(spec_file)
+        if not (math.isfinite(scheduler_timeout) and scheduler_timeout > 0):
+            raise SceneError(f"--scheduler-timeout = {scheduler_timeout}: must be a number of seconds > 0")
         if check_only:
             if verify is None:
                 raise SceneError("--check-only goes with --verify STORE")
@@ -330,13 +353,16 @@ if click is not None:
                 "intact)"
             )
             return 1 if msg else 0
-        client = None
-        if scheduler:
-            from distributed import Client
+        devs = [d.strip() for d in devices.split(",") if d.strip()] if devices is not None else None
+        if devs is not None and not devs:
+            raise SceneError(f"--devices = {devices!r}: give a comma list of devices, e.g. cuda:0,cuda:1")
+        if devs and not scheduler:  # a local cluster: the devices must be here
+            from .simulator import _check_device
 
-            client = Client(scheduler)
+            for d in devs:
+                _check_device(d)
+        client = _connect(scheduler, scheduler_timeout) if scheduler else None
         t0 = time.perf_counter()
-        devs = [d.strip() for d in devices.split(",") if d.strip()] if devices else None
         reports = []
         ds = run_scan(
             spec,
@@ -355,6 +381,19 @@ if click is not None:
             click.echo(f"warpmoth: warning: {msg}", err=True)
         n_ok = int((ds["status"].values == 0).sum())
         click.echo(f"wrote {out}: {ds.sizes['design']} designs ({n_ok} ok) in {time.perf_counter() - t0:.1f} s")
+
+    def _connect(address: str, timeout: float):
+        """A dask.distributed Client of the scheduler at ``address``, or a one-line error after ``timeout`` seconds."""
+        from .errors import require
+
+        distributed = require("distributed", "scan")
+        try:
+            return distributed.Client(address, timeout=timeout)
+        except Exception as e:  # OSError (timed out, refused), ValueError (no port, unknown scheme), ...
+            msg = " ".join(str(e).split()) or type(e).__name__
+            raise WarpmothError(
+                f"--scheduler {address!r}: cannot connect to a dask.distributed scheduler within {timeout:g} s ({msg})"
+            ) from None
 
     @cli.command("scan-plot")
     @click.argument("store", type=click.Path(exists=True))
@@ -375,14 +414,27 @@ def main(argv=None):
         return 2
     try:
         return cli.main(args=argv, prog_name="warpmoth", standalone_mode=False)
-    except SceneError as e:
-        print(f"warpmoth: error: {e}", file=sys.stderr)
-        return 2
+    except WarpmothError as e:  # every named error: scene, spec, store, checkpoint, device, resources
+        return _fail(str(e))
+    except ImportError as e:  # a missing optional dependency (errors.require names the pip line)
+        return _fail(str(e).removeprefix("warpmoth: "))
     except click.exceptions.ClickException as e:
         e.show()
         return e.exit_code
     except click.exceptions.Abort:  # pragma: no cover
         return 1
+    except MemoryError as e:  # what the up-front estimates did not foresee
+        return _fail(f"out of memory ({e or 'MemoryError'}): use a smaller batch, fewer periods or records")
+    except OSError as e:  # the environment: full disk, I/O error, permissions changed mid-run
+        where = f" '{e.filename}'" if getattr(e, "filename", None) else ""
+        return _fail(f"{e.strerror or e}{where}")
+
+
+def _fail(msg: str) -> int:
+    """Print ``warpmoth: error: MSG`` on one line (a multi-line message is joined) and return exit code 2."""
+    one = " / ".join(line.strip() for line in str(msg).splitlines() if line.strip()) or "unknown error"
+    print(f"warpmoth: error: {one}", file=sys.stderr)
+    return 2
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -29,6 +29,11 @@ class DeviceError(WarpmothError, ValueError):
     """A device that is not available here."""
 
 
+class ResourceError(WarpmothError, MemoryError):
+    """A run or scan that would not fit in the memory available (host or device), refused up front, before anything
+    large is allocated; the message gives the estimate, the limit and what to change."""
+
+
 def require(module: str, extra: str):
     """Import an optional dependency, or raise ImportError with the pip line that installs it."""
     import importlib

@@ -47,6 +47,35 @@ def _has_bool(x) -> bool:
     return False
 
 
+def _as_float_array(key: str, arr, batch: int, rule: str) -> np.ndarray:
+    """``arr`` as a float64 array, refusing what np.asarray would accept or mangle: strings ("0.05" -> 0.05),
+    complex numbers (imaginary part dropped), ragged nesting, objects, integers too large for a float."""
+    head = f"per-instance values for '{key}'"
+    try:
+        raw = np.asarray(arr)
+    except (ValueError, TypeError):  # ragged nesting (numpy >= 1.24)
+        raise SceneError(f"{head}: not a rectangular array (ragged nesting?) (batch {batch}): must be {rule}") from None
+    kind = raw.dtype.kind
+    if kind in "US" or (kind == "O" and any(isinstance(e, (str, bytes)) for e in raw.reshape(-1))):
+        raise SceneError(f"{head}: strings are not numbers (batch {batch}): must be {rule}")
+    if kind == "c" or (kind == "O" and any(isinstance(e, complex) for e in raw.reshape(-1))):
+        raise SceneError(f"{head}: complex numbers are not allowed (batch {batch}): must be {rule}")
+    if kind == "O" and not all(_is_real(e) for e in raw.reshape(-1)):
+        raise SceneError(f"{head}: not an array of numbers (ragged nesting or objects) (batch {batch}): must be {rule}")
+    if kind not in "iufO":
+        raise SceneError(f"{head}: an array of dtype {raw.dtype} is not numbers (batch {batch}): must be {rule}")
+    try:
+        return np.asarray(raw, dtype=np.float64)
+    except OverflowError:
+        raise SceneError(f"{head}: a number too large for a float (batch {batch}): must be {rule}") from None
+    except (TypeError, ValueError):  # pragma: no cover - caught above
+        raise SceneError(f"{head}: not an array of numbers (batch {batch}): must be {rule}") from None
+
+
+def _is_real(x) -> bool:
+    return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, (bool, np.bool_))
+
+
 def _check_array(key: str, arr: np.ndarray, batch: int) -> np.ndarray:
     """Validate a per-instance array for ``key`` (every element against the schema rule)."""
     if key not in SCHEMA:
@@ -61,25 +90,23 @@ def _check_array(key: str, arr: np.ndarray, batch: int) -> np.ndarray:
         )
     if _has_bool(arr):
         raise SceneError(f"per-instance values for '{key}': booleans are not numbers: must be {s.rule}")
-    try:
-        a = np.asarray(arr, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise SceneError(
-            f"per-instance values for '{key}': not an array of numbers (batch {batch}): must be {s.rule}"
-        ) from None
+    a = _as_float_array(key, arr, batch, s.rule)
     if s.kind == "float":
-        want = (batch,)
-    elif s.kind == "vec3":
-        want = (batch, 3)
-    elif s.kind == "vec6":
-        want = (batch, 6)
+        want, per = (batch,), "one number per instance"
+    elif s.kind in ("vec3", "vec6"):
+        n = 3 if s.kind == "vec3" else 6
+        want, per = (batch, n), f"{n} numbers per instance"
     else:  # list
-        want = (batch, a.shape[1] if a.ndim == 2 else -1)
-    if a.shape != want or (s.kind == "list" and (a.ndim != 2 or a.shape[1] > s.max_len)):
-        raise SceneError(
-            f"per-instance values for '{key}': shape {a.shape}, expected {want} "
-            f"(batch {batch}{'' if s.kind != 'list' else f', at most {s.max_len} entries'})"
-        )
+        want, per = (batch, min(a.shape[1], s.max_len) if a.ndim == 2 else s.max_len), "a row per instance"
+    if a.shape != want:
+        if s.kind == "list" and a.ndim == 2 and a.shape[0] == batch:
+            what = f"{a.shape[1]} entries per instance, at most {s.max_len} allowed"
+        else:
+            shape = f"({batch}, n <= {s.max_len})" if s.kind == "list" else str(want)
+            what = f"shape {a.shape}, expected {shape}: {per}"
+            if a.ndim == len(want) - 1 and s.kind != "float":
+                what += " (one value for the whole batch is a scene value: load_scene(..., overrides))"
+        raise SceneError(f"per-instance values for '{key}': {what} (batch {batch})")
     bad = ~np.isfinite(a)
     if bad.any():
         idx = int(np.argwhere(bad.reshape(batch, -1).any(axis=1))[0, 0])
@@ -151,6 +178,11 @@ class Model:
                 terms |= flag
         self.aero_terms = terms
         self.zero_momentum = bool(scene["initial.zero_momentum"]) and self.mode == Mode.FREE
+        if params is not None and not isinstance(params, dict):
+            raise SceneError(
+                f"params = {type(params).__name__}: must be a dict of per-instance scene keys -> arrays with a "
+                f"leading batch dimension ({B})"
+            )
         overrides = {k: _check_array(k, v, B) for k, v in (params or {}).items()}
         self.overrides = overrides
 

@@ -41,7 +41,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .scene import SCHEMA, SceneError, coerce_value, load_scene
+from .errors import ScanSpecError
+from .scene import SCHEMA, SceneError, coerce_value, is_finite_number, load_scene, read_text_file, short_repr
 
 try:
     import tomllib
@@ -100,54 +101,57 @@ class ScanSpec:
 
     @classmethod
     def from_toml(cls, path) -> "ScanSpec":
+        if not isinstance(path, (str, os.PathLike)):
+            raise ScanSpecError(f"scan spec = {short_repr(path)}: must be the path of a TOML file")
         p = Path(path)
-        if not p.exists():
-            raise SceneError(f"scan spec '{p}' does not exist")
+        text = read_text_file(p, "scan spec", ScanSpecError)
         try:
-            d = tomllib.loads(p.read_text())
+            d = tomllib.loads(text)
         except tomllib.TOMLDecodeError as e:
-            raise SceneError(f"scan spec '{p}': not valid TOML: {e}") from None
+            raise ScanSpecError(f"scan spec '{p}': not valid TOML: {e}") from None
         return cls.from_dict(d)
 
     @classmethod
     def from_dict(cls, d: dict) -> "ScanSpec":
+        if not isinstance(d, dict):
+            raise ScanSpecError(f"scan spec = {short_repr(d)}: must be a table (dict) of spec keys")
         unknown = set(d) - SPEC_KEYS
         if unknown:
-            raise SceneError(f"scan spec: unknown key(s) {sorted(unknown)}; allowed: {sorted(SPEC_KEYS)}")
+            raise ScanSpecError(f"scan spec: unknown key(s) {sorted(unknown)}; allowed: {sorted(SPEC_KEYS)}")
         spec = cls(**{k: v for k, v in d.items()})
         spec.validate()
         return spec
 
     def validate(self):
         def bad(key, rule):
-            raise SceneError(f"scan spec key '{key}' = {getattr(self, key)!r}: must be {rule}")
+            raise ScanSpecError(f"scan spec key '{key}' = {short_repr(getattr(self, key))}: must be {rule}")
+
+        def is_int(x):
+            return isinstance(x, int) and not isinstance(x, bool)
 
         if not isinstance(self.scene, str):
             bad("scene", "a built-in scene name or a path")
-        if not (
-            isinstance(self.periods, (int, float))
-            and not isinstance(self.periods, bool)
-            and math.isfinite(self.periods)
-            and self.periods > 0
-        ):
+        if not (is_finite_number(self.periods) and self.periods > 0):
             bad("periods", "a number > 0")
-        if self.sampling not in ("grid", "random", "lhs"):
+        if not isinstance(self.sampling, str) or self.sampling not in ("grid", "random", "lhs"):
             bad("sampling", "one of 'grid', 'random', 'lhs'")
-        if not isinstance(self.seed, int) or isinstance(self.seed, bool):
-            bad("seed", "an integer")
-        if self.sampling != "grid" and (
-            not isinstance(self.samples, int) or isinstance(self.samples, bool) or self.samples < 1
-        ):
+        if not is_int(self.seed) or self.seed < 0:
+            bad("seed", "an integer >= 0")
+        if self.sampling != "grid" and (not is_int(self.samples) or self.samples < 1):
             bad("samples", "an integer >= 1 (random and lhs sampling)")
-        if not (
-            self.batch == "auto"
-            or (isinstance(self.batch, int) and not isinstance(self.batch, bool) and self.batch >= 1)
-        ):
+        if not ((isinstance(self.batch, str) and self.batch == "auto") or (is_int(self.batch) and self.batch >= 1)):
             bad("batch", "'auto' or an integer >= 1")
-        if not isinstance(self.record_every, int) or self.record_every < 0:
+        if not is_int(self.record_every) or self.record_every < 0:
             bad("record_every", "an integer >= 0 (0: about 50 records per period)")
-        if not isinstance(self.metrics, list) or not self.metrics or any(m not in METRICS for m in self.metrics):
-            bad("metrics", f"a non-empty list from {list(METRICS)}")
+        if (
+            not isinstance(self.metrics, list)
+            or not self.metrics
+            or not all(isinstance(m, str) and m in METRICS for m in self.metrics)
+            or len(set(self.metrics)) != len(self.metrics)
+        ):
+            bad("metrics", f"a non-empty list of distinct names from {list(METRICS)}")
+        if not isinstance(self.device, str):
+            bad("device", "a device name: cpu, cuda or cuda:N")
         if not isinstance(self.overrides, dict):
             bad("overrides", "a table of scene keys")
         base = load_scene(self.scene, self.overrides)  # validates the overrides with named errors
@@ -158,48 +162,72 @@ class ScanSpec:
                 coerce_value(key, None)  # unknown-key message with suggestions
             s = SCHEMA[key]
             if not s.per_instance or s.kind != "float":
-                raise SceneError(
+                raise ScanSpecError(
                     f"scan parameter '{key}': not a per-instance scalar scene key; scannable keys: "
                     + ", ".join(k for k, v in SCHEMA.items() if v.per_instance and v.kind == "float")
                 )
             if not isinstance(rng, dict):
-                raise SceneError(
-                    f"scan parameter '{key}' = {rng!r}: must be {{ values = [...] }} or {{ min, max, count }}"
+                raise ScanSpecError(
+                    f"scan parameter '{key}' = {short_repr(rng)}: must be {{ values = [...] }} or {{ min, max, count }}"
                 )
             extra = set(rng) - {"values", "min", "max", "count"}
             if extra:
-                raise SceneError(
+                raise ScanSpecError(
                     f"scan parameter '{key}': unknown field(s) {sorted(extra)} (allowed: values, min, max, count)"
                 )
             if "values" in rng:
                 v = rng["values"]
                 if set(rng) != {"values"} or not isinstance(v, list) or len(v) == 0:
-                    raise SceneError(f"scan parameter '{key}' = {rng!r}: 'values' must be a non-empty list, alone")
+                    raise ScanSpecError(
+                        f"scan parameter '{key}' = {short_repr(rng)}: 'values' must be a non-empty list, alone"
+                    )
                 for x in v:  # no booleans (1.0/0.0), nested lists (flattened) or strings
                     if not _is_number(x):
-                        raise SceneError(
-                            f"scan parameter '{key}': 'values' entry {x!r} is not a number; 'values' "
+                        raise ScanSpecError(
+                            f"scan parameter '{key}': 'values' entry {short_repr(x)} is not a number; 'values' "
                             "must be a flat list of numbers (no booleans, lists or strings)"
                         )
+                    if isinstance(x, int) and not is_finite_number(x):  # NaN/inf floats: status -1 designs
+                        raise ScanSpecError(
+                            f"scan parameter '{key}': 'values' entry {short_repr(x)} is too large for a float"
+                        )
                 if self.sampling != "grid":
-                    raise SceneError(f"scan parameter '{key}': 'values' lists need sampling = 'grid' (use min/max)")
+                    raise ScanSpecError(f"scan parameter '{key}': 'values' lists need sampling = 'grid' (use min/max)")
             else:
                 if not {"min", "max"} <= set(rng):
-                    raise SceneError(f"scan parameter '{key}' = {rng!r}: give 'values' or both 'min' and 'max'")
+                    raise ScanSpecError(
+                        f"scan parameter '{key}' = {short_repr(rng)}: give 'values' or both 'min' and 'max'"
+                    )
                 lo, hi = rng["min"], rng["max"]
-                if not all(_is_number(x) and math.isfinite(x) for x in (lo, hi)) or not lo <= hi:
-                    raise SceneError(f"scan parameter '{key}' = {rng!r}: min and max must be finite with min <= max")
+                if not all(is_finite_number(x) for x in (lo, hi)) or not lo <= hi:
+                    raise ScanSpecError(
+                        f"scan parameter '{key}' = {short_repr(rng)}: min and max must be finite with min <= max"
+                    )
                 if self.sampling == "grid":
                     c = rng.get("count")
                     if not isinstance(c, int) or isinstance(c, bool) or c < 1:
-                        raise SceneError(
-                            f"scan parameter '{key}' = {rng!r}: grid sampling needs an integer count >= 1 "
+                        raise ScanSpecError(
+                            f"scan parameter '{key}' = {short_repr(rng)}: grid sampling needs an integer count >= 1 "
                             "(an empty range)"
                         )
                     if c > 1 and lo == hi:
-                        raise SceneError(
-                            f"scan parameter '{key}' = {rng!r}: min == max with count > 1 is an empty range"
+                        raise ScanSpecError(
+                            f"scan parameter '{key}' = {short_repr(rng)}: min == max with count > 1 is an empty range"
                         )
+        if self.sampling == "grid":
+            n_designs = math.prod(
+                len(r["values"]) if "values" in r else int(r["count"]) for r in self.parameters.values()
+            )
+            what = (
+                "the grid ("
+                + " x ".join(str(len(r["values"]) if "values" in r else r["count"]) for r in self.parameters.values())
+                + ")"
+            )
+        else:
+            n_designs, what = self.samples, f"samples = {self.samples}"
+        from .resources import check_designs
+
+        check_designs(n_designs, len(self.parameters) + len(self.metrics), what)
         self._base = base
 
     def to_dict(self) -> dict:
@@ -318,24 +346,23 @@ def run_designs(spec_dict: dict, values: np.ndarray, device: str | list[str] = "
 
 
 def auto_batch(spec: ScanSpec, n_designs: int, device: str) -> int:
-    """Instances per batch: all designs if they fit, else what a quarter of the free device memory holds."""
-    base = spec._base
-    N = base["numerics.nodes"]
-    per = 8 if base["numerics.precision"] == "float64" else 4
-    # sweep buffers (4 stages + observation incl. node storage) + states: a generous count of scalars per instance
-    bytes_per = per * (4 * 2 * (36 * 2 + 6 * 6) + 2 * N * (36 * 2 + 9 + 3 * 6 + 3 + 3) + 40 * 13)
-    try:
-        import warp as wp
+    """Instances per batch: all designs if they fit, else what a quarter of the free device memory holds (the bytes
+    per instance measured on a probe Simulator, :func:`warpmoth.resources.layout`).  A device not present here (the
+    workers of a remote scheduler) is measured on the CPU (same buffers) against the host memory."""
+    from . import resources
+    from .errors import DeviceError
+    from .simulator import _check_device
 
-        wp.init()
-        free = wp.get_device(device).free_memory if str(device).startswith("cuda") else None
-    except Exception:  # pragma: no cover
-        free = None
+    try:
+        device = _check_device(device)
+        free = resources.device_free(device)
+    except DeviceError:
+        device, free = "cpu", None
+    per = resources.layout(spec._base, device).device
     if free is None:
-        pages = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
         cap = 4096  # one CPU thread: larger batches only add latency between checkpoints
-        return int(max(1, min(n_designs, cap, pages // (4 * bytes_per))))
-    return int(max(1, min(n_designs, 262144, free // (4 * bytes_per))))
+        return int(max(1, min(n_designs, cap, resources.host_available() // (4 * per))))
+    return int(max(1, min(n_designs, 262144, free // (4 * per))))
 
 
 STORE_FORMAT = 2  # 2: per-design checksums, canonical parameter order
@@ -423,19 +450,26 @@ class ScanStore:
     # ------------------------------------------------------------ locking
     @contextmanager
     def lock(self):
-        """Exclusive writer lock; a second writer gets a SceneError naming the lock (it does not wait)."""
+        """Exclusive writer lock; a second writer gets a ScanSpecError naming the lock (it does not wait)."""
         import fcntl
 
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise ScanSpecError(
+                f"scan store '{self.path}': cannot create its folder '{self.path.parent}' ({e.strerror or e})"
+            ) from None
         try:
             fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o644)
         except OSError as e:
-            raise SceneError(f"scan store '{self.path}': cannot open the lock file '{self.lock_path}' ({e})") from None
+            raise ScanSpecError(
+                f"scan store '{self.path}': cannot open the lock file '{self.lock_path}' ({e})"
+            ) from None
         try:
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
-                raise SceneError(
+                raise ScanSpecError(
                     f"scan store '{self.path}' is being written by another warpmoth process (lock "
                     f"'{self.lock_path}' is held): wait for it to finish, then rerun to resume, or "
                     "choose another --out"
@@ -452,10 +486,10 @@ class ScanStore:
         """Refuse a store whose metadata names an object dtype or any codec/filter outside the numeric allowlist
         (a ``pickle`` codec executes code when decoded).  Reads the JSON metadata files only."""
         if not self.path.is_dir():
-            raise SceneError(f"scan store '{self.path}' does not exist or is not a folder")
+            raise ScanSpecError(f"scan store '{self.path}' does not exist or is not a folder")
 
         def refuse(where, what):
-            raise SceneError(
+            raise ScanSpecError(
                 f"scan store '{self.path}': {where} {what}; a scan store holds only numeric arrays with "
                 f"the codecs {sorted(SAFE_CODECS_V3 | SAFE_CODECS_V2)}: refusing to open it"
             )
@@ -511,7 +545,7 @@ class ScanStore:
                 try:
                     meta = json.loads(f.read_text())
                 except (OSError, ValueError, UnicodeDecodeError) as e:
-                    raise SceneError(
+                    raise ScanSpecError(
                         f"scan store '{self.path}': {where} is not readable JSON ({e}); remove the "
                         "store or choose another --out"
                     ) from None
@@ -549,7 +583,7 @@ class ScanStore:
         try:
             return xr.open_zarr(self.path, consolidated=False)
         except Exception as e:
-            raise SceneError(
+            raise ScanSpecError(
                 f"scan store '{self.path}' exists but is not a readable scan store ({e}); "
                 "remove it or choose another --out"
             ) from None
@@ -562,13 +596,13 @@ class ScanStore:
         if self.path.exists() or self.path.is_symlink():
             ds = self._open()
             if ds.attrs.get("warpmoth_store_format") != STORE_FORMAT:
-                raise SceneError(
+                raise ScanSpecError(
                     f"scan store '{self.path}' was written by another version of warpmoth (store format "
                     f"{ds.attrs.get('warpmoth_store_format', 1)!r}, this one writes {STORE_FORMAT}): "
                     "remove it or choose another --out"
                 )
             if ds.attrs.get("warpmoth_fingerprint") != fp:
-                raise SceneError(
+                raise ScanSpecError(
                     f"scan store '{self.path}' was written by a different spec (scene, parameters, sampling, "
                     "periods, metrics or overrides differ): remove it or choose another --out"
                 )
@@ -614,14 +648,14 @@ class ScanStore:
         fp = spec.fingerprint()
         n, batch = len(values), int(ds.attrs["batch"])
         if ds.sizes.get("design") != n:
-            raise SceneError(
+            raise ScanSpecError(
                 f"scan store '{self.path}': {ds.sizes.get('design')} designs, the spec has {n}: "
                 "remove it or choose another --out"
             )
         need = list(names) + list(spec.metrics) + ["status", "checksum", "done", "design"]
         missing = [v for v in need if v not in ds.variables]
         if missing:
-            raise SceneError(
+            raise ScanSpecError(
                 f"scan store '{self.path}' lacks the array(s) {missing} (deleted metadata): remove it "
                 "and rerun, or choose another --out"
             )
@@ -720,15 +754,15 @@ def spec_of_store(store) -> ScanSpec:
     try:  # the group's attributes only: no array is decoded (a damaged index must not stop --verify)
         attrs = dict(zarr.open_group(str(st.path), mode="r").attrs)
     except Exception as e:
-        raise SceneError(
+        raise ScanSpecError(
             f"scan store '{store}' is not a readable scan store ({e}); remove it or choose another --out"
         ) from None
     try:
         spec = ScanSpec.from_dict(json.loads(attrs["spec"]))
     except (KeyError, ValueError) as e:
-        raise SceneError(f"scan store '{store}': its spec attribute is missing or unreadable ({e})") from None
+        raise ScanSpecError(f"scan store '{store}': its spec attribute is missing or unreadable ({e})") from None
     if spec.fingerprint() != attrs.get("warpmoth_fingerprint"):
-        raise SceneError(
+        raise ScanSpecError(
             f"scan store '{store}': its stored spec does not match its fingerprint (modified attributes, "
             "or the base scene changed since): give the spec file"
         )
@@ -752,7 +786,17 @@ def run_scan(
     devices[k % len]).  On a resume every design marked done is verified (checksum, coordinates) and what fails is
     recomputed; ``on_verify(report)`` receives :meth:`ScanStore.verify`'s report.  The whole scan holds the store's
     writer lock.  ``stop_after_batches``: test hook, raise ScanInterrupted after k batches."""
+    if not isinstance(spec, ScanSpec):
+        raise ScanSpecError(f"spec = {short_repr(spec)}: must be a ScanSpec (ScanSpec.from_toml / from_dict)")
+    if batch is not None and (not isinstance(batch, (int, np.integer)) or isinstance(batch, bool) or batch < 1):
+        raise ScanSpecError(f"batch = {short_repr(batch)}: must be an integer >= 1 (or None: the spec's)")
     device = device or spec.device
+    if not isinstance(device, (str, list)) or (
+        isinstance(device, list) and not all(isinstance(d, str) for d in device)
+    ):
+        raise ScanSpecError(f"device = {short_repr(device)}: must be a device name (cpu, cuda, cuda:N)")
+    if devices is not None and (not devices or not all(isinstance(d, str) for d in devices)):
+        raise ScanSpecError(f"devices = {short_repr(devices)}: must be a non-empty list of device names")
     names, values = spec.designs()
     n = len(values)
     st = ScanStore(store)
@@ -760,6 +804,9 @@ def run_scan(
         if batch is None:
             first = device[0] if isinstance(device, list) else (devices[0] if devices else device)
             batch = spec.batch if spec.batch != "auto" else auto_batch(spec, n, first)
+        batch = max(1, min(int(batch), n))  # a batch beyond the designs is all of them (and one zarr chunk)
+        if isinstance(device, str) and not devices and client is None:
+            _check_batch_fits(spec, batch, device)  # in-process: the device must be here, the batch must fit it
         index_repaired = st.path.is_dir() and st.repair_index()
         batch = st.create_or_open(spec, names, values, int(batch))
         rep = st.verify(spec, names, values, repair=True)
@@ -772,6 +819,14 @@ def run_scan(
         n_good = n - sum(b - a for a, b in todo)
         _compute(spec, st, names, values, todo, batch, n, n_good, device, client, devices, progress, stop_after_batches)
         return st.open()
+
+
+def _check_batch_fits(spec: ScanSpec, batch: int, device: str):
+    """Refuse (before the store is created) a device that is not here or a batch whose Simulator would not fit it."""
+    from . import resources
+    from .simulator import _check_device
+
+    resources.check_simulator(spec._base, batch, _check_device(device))
 
 
 def _compute(spec, st, names, values, todo, batch, n, n_good, device, client, devices, progress, stop_after_batches):
@@ -841,30 +896,47 @@ def _bar(progress, total, initial):
 
 def plot_scan(store, metric: str, out, x: str | None = None, y: str | None = None):
     """Heatmap (two parameters on a grid), line (one) or scatter plot of ``metric`` over the scan's parameters (PNG)."""
+    from ._io import check_output_file, plot_format
+
+    fmt = plot_format(out)
+    check_output_file(out, "plot")
+    st = ScanStore(store)
+    st.check_metadata()
+    if not any((st.path / f).is_file() for f in ("zarr.json", ".zgroup")):
+        raise ScanSpecError(f"'{store}' is not a scan store (no zarr.json or .zgroup in it)")
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    ds = ScanStore(store).open()
-    if metric not in ds:
-        raise SceneError(
-            f"metric '{metric}': not in the store (has: {[v for v in ds.data_vars if v not in ('done', 'status')]})"
+    ds = st.open()
+    if not isinstance(ds.attrs.get("spec"), str) or "status" not in ds:
+        raise ScanSpecError(f"'{store}' is a Zarr store but not a warpmoth scan store (no spec attribute or status)")
+    if not isinstance(metric, str) or metric not in ds or metric in ("done", "status", "checksum"):
+        raise ScanSpecError(
+            f"metric {short_repr(metric)}: not in the store (has: "
+            f"{[v for v in ds.data_vars if v not in ('done', 'status', 'checksum')]})"
         )
     params = [c for c in ds.coords if c != "design"]
+    if not params:
+        raise ScanSpecError(f"scan store '{store}' has no parameter coordinates")
     x = x or params[0]
     y = y if y is not None else (params[1] if len(params) > 1 else None)
     for k in (x, y):
         if k is not None and k not in params:
-            raise SceneError(f"parameter '{k}': not a parameter of the scan (has: {params})")
-    spec = json.loads(ds.attrs["spec"])
+            raise ScanSpecError(f"parameter {short_repr(k)}: not a parameter of the scan (has: {params})")
+    try:
+        spec = json.loads(ds.attrs["spec"])
+        sampling = spec["sampling"]
+    except (ValueError, KeyError, TypeError):
+        raise ScanSpecError(f"scan store '{store}': its spec attribute is unreadable") from None
     v = np.where(ds["status"].values == 0, ds[metric].values, np.nan)
     fig, ax = plt.subplots(figsize=(6.4, 4.8))
     if y is None:
         order = np.argsort(ds[x].values)
         ax.plot(ds[x].values[order], v[order], "o-")
         ax.set_ylabel(metric)
-    elif spec["sampling"] == "grid" and len(params) == 2:
+    elif sampling == "grid" and len(params) == 2 and x != y:
         xs, ys = np.unique(ds[x].values), np.unique(ds[y].values)
         Z = np.full((len(ys), len(xs)), np.nan)
         Z[np.searchsorted(ys, ds[y].values), np.searchsorted(xs, ds[x].values)] = v
@@ -880,6 +952,6 @@ def plot_scan(store, metric: str, out, x: str | None = None, y: str | None = Non
     fig.tight_layout()
     from ._io import atomic_write
 
-    atomic_write(out, lambda f: fig.savefig(f, dpi=110, format=Path(out).suffix[1:].lower() or "png"))
+    atomic_write(out, lambda f: fig.savefig(f, dpi=110, format=fmt), "plot")
     plt.close(fig)
     return Path(out)

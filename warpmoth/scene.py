@@ -274,18 +274,37 @@ def _is_num(x) -> bool:
     return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, (bool, np.bool_))
 
 
+def is_finite_number(x) -> bool:
+    """A number (not a boolean) that is finite as a float: an integer too large for a float (a 400-digit number)
+    is not (``float()`` would raise OverflowError)."""
+    if not _is_num(x):
+        return False
+    try:
+        return math.isfinite(float(x))
+    except OverflowError:
+        return False
+
+
+def short_repr(value, limit: int = 80) -> str:
+    """``repr(value)`` cut to ``limit`` characters (error messages stay one readable line)."""
+    r = repr(value)
+    return r if len(r) <= limit else r[: limit - 20] + f"... ({len(r)} characters)"
+
+
 def coerce_value(key: str, value: Any) -> Any:
     """Validate one scene value against :data:`SCHEMA`; returns the normalised value or raises SceneError."""
+    if not isinstance(key, str):
+        raise SceneError(f"scene key {short_repr(key)}: keys are dotted strings such as 'wing.span'")
     if key not in SCHEMA:
         near = difflib.get_close_matches(key, SCHEMA.keys(), n=3)
         hint = f" (did you mean {', '.join(near)}?)" if near else f"; allowed keys: {', '.join(sorted(SCHEMA))}"
-        raise SceneError(f"unknown scene key '{key}'{hint}")  # the value is not echoed: it may be a secret
+        raise SceneError(f"unknown scene key {short_repr(key)}{hint}")  # the value is not echoed: it may be a secret
     s = SCHEMA[key]
-    bad = f"scene key '{key}' = {value!r}: must be {s.rule}" + (f" ({s.unit})" if s.unit else "")
+    bad = f"scene key '{key}' = {short_repr(value)}: must be {s.rule}" + (f" ({s.unit})" if s.unit else "")
     if s.kind == "float":
-        if s.auto and value == "auto":
+        if s.auto and isinstance(value, str) and value == "auto":
             return "auto"
-        if not _is_num(value) or not math.isfinite(float(value)) or not s.check(float(value)):
+        if not is_finite_number(value) or not s.check(float(value)):
             raise SceneError(bad)
         return float(value)
     if s.kind == "int":
@@ -299,7 +318,7 @@ def coerce_value(key: str, value: Any) -> Any:
             raise SceneError(bad)
         return bool(value)
     if s.kind == "choice":
-        if value not in s.choices:
+        if not isinstance(value, str) or value not in s.choices:
             raise SceneError(bad)
         return value
     if s.kind in ("vec3", "vec6"):
@@ -307,8 +326,7 @@ def coerce_value(key: str, value: Any) -> Any:
         if (
             not isinstance(value, (list, tuple, np.ndarray))
             or len(value) != n
-            or not all(_is_num(x) for x in value)
-            or not all(math.isfinite(float(x)) for x in value)
+            or not all(is_finite_number(x) for x in value)
             or not s.check([float(x) for x in value])
         ):
             raise SceneError(bad)
@@ -317,7 +335,7 @@ def coerce_value(key: str, value: Any) -> Any:
         if (
             not isinstance(value, (list, tuple, np.ndarray))
             or len(value) > s.max_len
-            or not all(_is_num(x) and math.isfinite(float(x)) for x in value)
+            or not all(is_finite_number(x) for x in value)
         ):
             raise SceneError(bad)
         return [float(x) for x in value]
@@ -395,12 +413,13 @@ def _validate(flat: dict[str, Any]) -> dict[str, Any]:
 
 def parse_override(text: str) -> tuple[str, Any]:
     """Parse a command-line ``dotted.key=value`` (value in TOML syntax; bare words are strings)."""
-    if "=" not in text:
-        raise SceneError(f"override {text!r}: must be written dotted.key=value")
+    if not isinstance(text, str) or "=" not in text:
+        raise SceneError(f"override {short_repr(text)}: must be written dotted.key=value")
     key, raw = text.split("=", 1)
     key, raw = key.strip(), raw.strip()
     try:
-        value = tomllib.loads(f"v = {raw}")["v"]
+        parsed = tomllib.loads(f"v = {raw}")
+        value = parsed["v"] if len(parsed) == 1 else raw  # "1\nother=2" is one string, not two keys
     except tomllib.TOMLDecodeError:
         value = raw
     coerce_value(key, value)
@@ -413,26 +432,54 @@ def builtin_scenes() -> list[str]:
 
 def load_scene(name_or_path: str | Path = "hawkmoth", overrides: dict[str, Any] | None = None) -> Scene:
     """Load a built-in scene by name (e.g. ``"hawkmoth"``) or a TOML file by path, validate, apply overrides."""
+    if not isinstance(name_or_path, (str, Path)):
+        raise SceneError(
+            f"scene = {short_repr(name_or_path)}: must be a built-in scene name ({', '.join(builtin_scenes())}) "
+            "or the path of a .toml file"
+        )
+    if overrides is not None and not isinstance(overrides, dict):
+        raise SceneError(f"overrides = {short_repr(overrides)}: must be a dict of dotted scene keys -> values")
     p = Path(name_or_path)
-    if p.suffix == ".toml" or p.exists():
-        if not p.exists():
-            raise SceneError(f"scene file '{p}' does not exist")
-        text, source, name = p.read_text(), str(p), p.stem
+    names = builtin_scenes()
+    if p.suffix == ".toml" or (p.exists() and not (p.is_dir() and str(name_or_path) in names)):
+        text, source, name = read_text_file(p, "scene file"), str(p), p.stem
     else:
-        names = builtin_scenes()
         if str(name_or_path) not in names:
             raise SceneError(
-                f"scene '{name_or_path}': not a file and not a built-in scene (built-in: {', '.join(names)})"
+                f"scene {short_repr(str(name_or_path))}: not a file and not a built-in scene "
+                f"(built-in: {', '.join(names)})"
             )
         text = resources.files("warpmoth.scenes").joinpath(f"{name_or_path}.toml").read_text()
         source, name = f"built-in:{name_or_path}", str(name_or_path)
     return load_scene_text(text, source=source, name=name, overrides=overrides)
 
 
+def read_text_file(p: Path, what: str, error=SceneError) -> str:
+    """The UTF-8 text of the regular file ``p``, or ``error`` naming what is wrong (missing, a folder, not a regular
+    file, unreadable, not UTF-8)."""
+    p = Path(p)
+    if not p.exists():
+        raise error(f"{what} '{p}' does not exist")
+    if p.is_dir():
+        raise error(f"{what} '{p}' is a folder, not a file")
+    if not p.is_file():
+        raise error(f"{what} '{p}' is not a regular file")
+    try:
+        data = p.read_bytes()
+    except OSError as e:
+        raise error(f"{what} '{p}' cannot be read ({e.strerror or e})") from None
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise error(f"{what} '{p}' is not UTF-8 text (byte {e.start}: {data[e.start : e.start + 1]!r})") from None
+
+
 def load_scene_text(
     text: str, source: str = "<text>", name: str = "scene", overrides: dict[str, Any] | None = None
 ) -> Scene:
     """Parse and validate a scene from TOML text (e.g. the resolved scene stored in a result)."""
+    if not isinstance(text, str):
+        raise SceneError(f"scene text = {short_repr(text)}: must be a str of TOML")
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:

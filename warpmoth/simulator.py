@@ -23,6 +23,7 @@ from typing import Any, Callable
 import numpy as np
 import warp as wp
 
+from . import resources
 from .checkpoint import RunCheckpoint
 from .errors import DeviceError
 from .kernels import backward_sweep, forward_sweep, scalar_types, thorax_dynamics
@@ -31,7 +32,7 @@ from .kernels.metrics import metrics
 from .model import Model
 from .recorder import Recorder
 from .result import Result, period_weights_from_steps  # noqa: F401  (Result re-exported)
-from .scene import Scene, SceneError, load_scene
+from .scene import Scene, SceneError, is_finite_number, load_scene, short_repr
 
 _initialised = False
 
@@ -178,6 +179,7 @@ class Simulator:
         if not isinstance(scene, Scene):
             raise SceneError(f"scene = {scene!r}: must be a Scene (warpmoth.load_scene) or a scene name/path")
         self.device = _check_device(device)
+        resources.check_simulator(scene, batch, self.device)  # refuse what cannot fit before allocating anything
         self.model = Model(scene, batch, params)
         self.scene = scene
         self.S = wp.float64 if self.model.precision == "float64" else wp.float32
@@ -417,17 +419,30 @@ class Simulator:
         }
 
     def _record_steps(self, periods, record_every):
-        if not (isinstance(periods, (int, float)) and math.isfinite(periods) and periods > 0):
-            raise SceneError(f"periods = {periods!r}: must be a number > 0")
-        if not isinstance(record_every, int) or record_every < 1:
-            raise SceneError(f"record_every = {record_every!r}: must be an integer >= 1")
-        nsteps = int(round(periods * self.model.steps_per_period))
-        if nsteps < 1:
-            raise SceneError(f"periods = {periods}: fewer than one time step")
-        rec_steps = list(range(0, nsteps + 1, record_every))
+        nsteps, _ = self._record_count(periods, record_every)
+        rec_steps = list(range(0, nsteps + 1, int(record_every)))
         if rec_steps[-1] != nsteps:
             rec_steps.append(nsteps)
         return nsteps, rec_steps
+
+    def _record_count(self, periods, record_every) -> tuple[int, int]:
+        """Validated (steps, records) of a run, without building the schedule (refused if it cannot fit)."""
+        if not (is_finite_number(periods) and periods > 0):
+            raise SceneError(f"periods = {short_repr(periods)}: must be a number > 0")
+        if not _is_int(record_every) or record_every < 1:
+            raise SceneError(f"record_every = {short_repr(record_every)}: must be an integer >= 1")
+        nsteps = int(round(float(periods) * self.model.steps_per_period))
+        if nsteps < 1:
+            raise SceneError(f"periods = {periods}: fewer than one time step")
+        if nsteps > MAX_STEPS:
+            raise SceneError(
+                f"periods = {periods}: {nsteps} time steps, more than the step counter holds ({MAX_STEPS}): "
+                "simulate fewer periods (or continue a run from its final state with initial=...)"
+            )
+        record_every = int(record_every)
+        n_records = nsteps // record_every + 1 + (nsteps % record_every != 0)
+        resources.check_schedule(n_records, periods, record_every)  # before anything builds the list
+        return nsteps, n_records
 
     def node_kinematics(self, state: State, prescribed_acceleration=None) -> dict[str, np.ndarray]:
         """World poses, body twists and accelerations of every node [B, 2, N] (eqs 17-19) at the state's time."""
@@ -529,25 +544,28 @@ class Simulator:
         existing checkpoint resumes from it (the result equals an uninterrupted run's).  It is removed when the run
         completes unless ``keep_checkpoint`` (the CLI removes it only after every output is written); ``restart``
         discards an existing one first."""
-        nsteps, rec_steps = self._record_steps(periods, record_every)
-        T = len(rec_steps)
+        nsteps, T = self._record_count(periods, record_every)
+        periods, record_every = getattr(periods, "item", lambda: periods)(), int(record_every)  # numpy scalars
         if snapshots is None:
             snap = set()
-        elif isinstance(snapshots, (int, np.integer)) and not isinstance(snapshots, bool):
+        elif _is_int(snapshots):
             if snapshots < 0:
                 raise SceneError(f"snapshots = {snapshots}: must be a count >= 0 or a list of record indices")
-            snap = (
-                set(np.linspace(0, T - 1, max(1, snapshots)).round().astype(int).tolist()) if snapshots > 0 else set()
-            )
+            n = int(min(snapshots, T))  # a count beyond the records is every record
+            snap = set(np.linspace(0, T - 1, max(1, n)).round().astype(int).tolist()) if n > 0 else set()
         else:
-            snap = set(int(s) for s in snapshots)
+            snap = set(_int_list(snapshots, "snapshots", "a count >= 0 or a list of record indices"))
             if any(s < 0 or s >= T for s in snap):
-                raise SceneError(f"snapshots = {sorted(snap)}: record indices must be in [0, {T - 1}]")
+                raise SceneError(f"snapshots = {short_repr(sorted(snap))}: record indices must be in [0, {T - 1}]")
         B = self.model.batch
         if record_nodes is not None:
-            record_nodes = [int(i) for i in record_nodes]
+            record_nodes = _int_list(record_nodes, "record_nodes", "a list of instance indices")
             if not record_nodes or any(i < 0 or i >= B for i in record_nodes):
-                raise SceneError(f"record_nodes = {record_nodes}: instance indices must be in [0, {B - 1}]")
+                raise SceneError(f"record_nodes = {short_repr(record_nodes)}: instance indices must be in [0, {B - 1}]")
+        if not _is_int(checkpoint_every) or checkpoint_every < 1:
+            raise SceneError(f"checkpoint_every = {short_repr(checkpoint_every)}: must be an integer >= 1")
+        resources.check_run(self, T, len(snap), len(record_nodes or ()), periods, record_every)
+        nsteps, rec_steps = self._record_steps(periods, record_every)
         if initial is not None:
             self._check_initial(initial)
         rec = Recorder(rec_steps, snap, record_nodes)
@@ -635,6 +653,23 @@ class Simulator:
             [acc.peak_torsion_torque.numpy(), acc.peak_bending_n_torque.numpy(), acc.peak_bending_a_torque.numpy()],
             axis=1,
         ).astype(np.float64)
+
+
+MAX_STEPS = 2**31 - 1  # the kernels' step counter (ThoraxState.step, status) is a 32-bit int
+
+
+def _is_int(x) -> bool:
+    return isinstance(x, (int, np.integer)) and not isinstance(x, (bool, np.bool_))
+
+
+def _int_list(x, name: str, rule: str) -> list[int]:
+    """``x`` as a list of Python ints: an iterable (not a string) of integers, numpy ones included."""
+    if isinstance(x, (str, bytes, dict)) or not hasattr(x, "__iter__"):
+        raise SceneError(f"{name} = {short_repr(x)}: must be {rule}")
+    out = list(x)
+    if not all(_is_int(i) for i in out):
+        raise SceneError(f"{name} = {short_repr(x)}: must be {rule} (integers)")
+    return [int(i) for i in out]
 
 
 def _struct_numpy(struct) -> dict[str, np.ndarray]:

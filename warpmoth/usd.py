@@ -224,14 +224,29 @@ def validate_stage(path) -> list[str]:
 
 def preview(path, frame: float, out, elev: float = 25.0, azim: float = -60.0) -> Path:
     """Render the stage's meshes at time code ``frame`` with matplotlib (read from the stage, not the simulation)."""
+    from ._io import check_output_file, plot_format
+
+    fmt = plot_format(out)
+    check_output_file(out, "preview image")
+    path = Path(path)
+    if path.suffix.lower() not in (".usd", ".usda", ".usdc", ".usdz"):
+        raise SceneError(f"preview: '{path}' is not a USD stage (the extension must be .usd, .usda, .usdc or .usdz)")
+    if not path.is_file():
+        raise SceneError(f"preview: '{path}' does not exist or is not a file")
+    if not (isinstance(frame, (int, float, np.integer, np.floating)) and np.isfinite(frame)):
+        raise SceneError(f"frame = {frame!r}: must be a finite time code")
+    Gf, Sdf, Usd, UsdGeom, Vt = _pxr()
     import matplotlib
-    from pxr import Usd, UsdGeom
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
-    stage = Usd.Stage.Open(str(path))
+    try:
+        stage = Usd.Stage.Open(str(path))
+    except Exception as e:  # pxr.Tf.ErrorException: not a USD file, a damaged one
+        msg = " ".join(str(e).split())
+        raise SceneError(f"preview: cannot open the USD stage '{path}' ({msg[-200:]})") from None
     if stage is None:
         raise SceneError(f"preview: cannot open USD stage '{path}'")
     tc = Usd.TimeCode(float(frame))
@@ -267,6 +282,9 @@ def preview(path, frame: float, out, elev: float = 25.0, azim: float = -60.0) ->
         )
         ax.add_collection3d(pc)
         allp.append(pts)
+    if not allp:
+        plt.close(fig)
+        raise SceneError(f"preview: the stage '{path}' has no meshes to draw")
     allp = np.concatenate(allp)
     c, r = allp.mean(0), (allp.max(0) - allp.min(0)).max() / 2
     ax.set_xlim(c[0] - r, c[0] + r), ax.set_ylim(c[1] - r, c[1] + r), ax.set_zlim(c[2] - r, c[2] + r)
@@ -274,7 +292,11 @@ def preview(path, frame: float, out, elev: float = 25.0, azim: float = -60.0) ->
     ax.view_init(elev=elev, azim=azim)
     t = frame / stage.GetTimeCodesPerSecond()
     ax.set_title(f"{Path(path).name}  frame {frame:g}  (t = {t * 1e3:.2f} ms)")
+    from ._io import atomic_write
+
     out = Path(out)
-    fig.savefig(out, bbox_inches="tight")
-    plt.close(fig)
+    try:
+        atomic_write(out, lambda f: fig.savefig(f, bbox_inches="tight", format=fmt), "preview image")
+    finally:
+        plt.close(fig)
     return out
