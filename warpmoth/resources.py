@@ -39,6 +39,10 @@ def probing() -> bool:
 
 
 def fmt_bytes(n: float) -> str:
+    try:
+        n = float(n)
+    except OverflowError:  # a 400-digit batch
+        return "more than 1e308 B"
     for unit in ("B", "kB", "MB", "GB", "TB", "PB"):
         if abs(n) < 1000 or unit == "PB":
             return f"{n:.0f} {unit}" if unit == "B" else f"{n:.3g} {unit}"
@@ -181,14 +185,17 @@ def check_simulator(scene, batch: int, device: str):
 
     if probing() or not isinstance(batch, (int, np.integer)) or isinstance(batch, bool) or batch <= PROBE_BATCH:
         return  # a batch that is not an integer >= 1 is refused by the Model
-    batch = int(batch)
+    from .scene import short_repr
+
     lay = layout(scene, device)
+    shown = short_repr(int(batch))
+    batch = min(int(batch), 1 << 62)  # the estimate of a 400-digit batch is a float
     dev_need = lay.device * batch
     free = device_free(device)
     hint = "use a smaller batch"
     if free is not None and dev_need > free:
         raise ResourceError(
-            f"batch = {batch}: the simulator's buffers need about {fmt_bytes(dev_need)} of device memory "
+            f"batch = {shown}: the simulator's buffers need about {fmt_bytes(dev_need)} of device memory "
             f"({fmt_bytes(lay.device)} per instance at {scene['numerics.nodes']} nodes, "
             f"{scene['numerics.precision']}), {device} has {fmt_bytes(free)} free: {hint} "
             f"(at most about {max(1, int(free // lay.device))})"
@@ -198,7 +205,7 @@ def check_simulator(scene, batch: int, device: str):
     avail = host_available()
     if host_need > avail:
         raise ResourceError(
-            f"batch = {batch}: the simulator needs about {fmt_bytes(host_need)} of host memory "
+            f"batch = {shown}: the simulator needs about {fmt_bytes(host_need)} of host memory "
             f"({fmt_bytes(per)} per instance at {scene['numerics.nodes']} nodes, {scene['numerics.precision']}"
             f"{', device buffers included' if free is None else ''}), {fmt_bytes(avail)} is available: {hint} "
             f"(at most about {max(1, int(avail // per))})"

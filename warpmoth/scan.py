@@ -155,6 +155,10 @@ class ScanSpec:
         if not isinstance(self.overrides, dict):
             bad("overrides", "a table of scene keys")
         base = load_scene(self.scene, self.overrides)  # validates the overrides with named errors
+        from .simulator import MAX_STEPS
+
+        if round(float(self.periods) * base["numerics.steps_per_period"]) > MAX_STEPS:
+            bad("periods", f"at most {MAX_STEPS} time steps ({base['numerics.steps_per_period']} per period)")
         if not isinstance(self.parameters, dict) or not self.parameters:
             bad("parameters", 'a non-empty table of "dotted.key" = { values = [...] } or { min, max, count }')
         for key, rng in self.parameters.items():
@@ -331,7 +335,10 @@ def run_designs(spec_dict: dict, values: np.ndarray, device: str | list[str] = "
                 coerce_value(k, float(values[i, j]))
             except SceneError:
                 valid[i] = False
-    params = {k: np.where(valid, values[:, j], float(base[k])) for j, k in enumerate(names)}
+    # refused designs run with a placeholder: the base value ("auto" keys take any finite number: 0)
+    params = {
+        k: np.where(valid, values[:, j], float(base[k]) if base[k] != "auto" else 0.0) for j, k in enumerate(names)
+    }
     steps = base["numerics.steps_per_period"]
     rec = spec.record_every or max(1, steps // 50)
     m = Simulator(base, batch=n, device=device, params=params).run_metrics(periods=spec.periods, record_every=rec)
