@@ -379,3 +379,19 @@ def test_a_scan_batch_beyond_the_designs_is_all_of_them(tmp_path, capsys):
 
     ds = xr.open_zarr(tmp_path / "s.zarr", consolidated=False)
     assert ds.attrs["batch"] == 2 and int((ds["status"].values == 0).sum()) == 2
+
+
+def test_spec_dicts_take_numpy_scalars():
+    """ScanSpec.from_dict with numpy numbers (e.g. built by a script) equals the one with Python numbers."""
+    base = {"periods": 0.25, "overrides": dict(OVR), "batch": 2}
+    a = ScanSpec.from_dict({**base, "parameters": {"wing.span": {"min": 0.04, "max": 0.05, "count": 3}}, "seed": 1})
+    b = ScanSpec.from_dict(
+        {
+            **base,
+            "batch": np.int64(2),
+            "seed": np.int64(1),
+            "periods": np.float32(0.25),
+            "parameters": {"wing.span": {"min": np.float64(0.04), "max": 0.05, "count": np.int32(3)}},
+        }
+    )
+    assert a.fingerprint() == b.fingerprint() and b.batch == 2 and type(b.batch) is int

@@ -81,6 +81,20 @@ def _is_number(x) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool)
 
 
+def _plain(x):
+    """``x`` with numpy scalars and arrays as Python numbers and lists (and tuples as lists), as TOML gives them: the
+    spec is hashed and stored as JSON."""
+    if isinstance(x, dict):
+        return {k: _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _plain(x.tolist())
+    if isinstance(x, np.generic):
+        return x.item()
+    return x
+
+
 class ScanInterrupted(RuntimeError):
     """Raised by the test hook ``stop_after_batches`` (simulates a killed run)."""
 
@@ -115,6 +129,7 @@ class ScanSpec:
     def from_dict(cls, d: dict) -> "ScanSpec":
         if not isinstance(d, dict):
             raise ScanSpecError(f"scan spec = {short_repr(d)}: must be a table (dict) of spec keys")
+        d = _plain(d)
         unknown = set(d) - SPEC_KEYS
         if unknown:
             raise ScanSpecError(f"scan spec: unknown key(s) {sorted(unknown)}; allowed: {sorted(SPEC_KEYS)}")
