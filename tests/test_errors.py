@@ -395,3 +395,16 @@ def test_spec_dicts_take_numpy_scalars():
         }
     )
     assert a.fingerprint() == b.fingerprint() and b.batch == 2 and type(b.batch) is int
+
+
+def test_usd_folder_is_probed_before_simulating(files, capsys, monkeypatch):
+    """--usd in a folder where nothing can be written (/proc): refused before the simulation, not after it."""
+
+    def never(*a, **k):
+        raise AssertionError("simulated before checking --usd")
+
+    monkeypatch.setattr(warpmoth.Simulator, "run", never)
+    line = one_line_error(["run", "hawkmoth", "--out", files / "o", "--usd", "/proc/m.usda"] + TINY, capsys)
+    assert "--usd stage '/proc/m.usda': the folder '/proc' is not writable" in line
+    line = one_line_error(["run", "hawkmoth", "--out", files / "o", "--usd", files / "nope" / "m.usda"] + TINY, capsys)
+    assert "does not exist" in line

@@ -205,13 +205,11 @@ def _fps_record_every(fps: float, dt: float, nsteps: int, record_every: int) -> 
 
 def _check_usd_path(path: Path):
     """What export_usd would refuse after the simulation, checked before it."""
-    from ._io import check_not_symlink
+    from ._io import check_output_file
 
     if path.suffix not in (".usd", ".usda", ".usdc"):
         raise SceneError(f"--usd '{path}': the extension must be .usd, .usda or .usdc")
-    check_not_symlink(path, "USD stage")
-    if not path.parent.is_dir() and str(path.parent):
-        raise SceneError(f"--usd '{path}': the folder '{path.parent}' does not exist")
+    check_output_file(path, "--usd stage")  # a link, a folder, a missing or unwritable folder
     from .usd import _pxr
 
     _pxr()  # usd-core installed (a named error otherwise)
