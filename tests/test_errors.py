@@ -408,3 +408,13 @@ def test_usd_folder_is_probed_before_simulating(files, capsys, monkeypatch):
     assert "--usd stage '/proc/m.usda': the folder '/proc' is not writable" in line
     line = one_line_error(["run", "hawkmoth", "--out", files / "o", "--usd", files / "nope" / "m.usda"] + TINY, capsys)
     assert "does not exist" in line
+
+
+def test_figures_refuse_bad_periods_and_folders(files, capsys):
+    for argv, needle in (
+        (["--periods", "nan"], "periods = nan: the figures need"),
+        (["--out", "/proc/x"], "figures folder '/proc/x': cannot create the folder"),
+        (["--out", files / "afile" / "sub"], "cannot create the folder"),
+    ):
+        line = one_line_error(["figures", "hawkmoth", "--out", files / "f"] + argv + TINY[:4], capsys)
+        assert needle in line, line

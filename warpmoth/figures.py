@@ -23,9 +23,13 @@ def _plt():
 
 def make_figures(scene: Scene, out, periods: float = 5, device: str = "cpu") -> dict[str, Path]:
     """Simulate ``scene`` (free flight, plus tethered for the lift figure) and write fig5..fig8 PNGs into ``out``."""
+    from ._io import make_output_folder
+    from .scene import SceneError, is_finite_number
+
+    if not (is_finite_number(periods) and 0 < periods <= 1e4):
+        raise SceneError(f"periods = {periods!r}: the figures need a number of periods in (0, 10000]")
     plt = _plt()
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = make_output_folder(out, "figures folder")
     f = scene["kinematics.flap.frequency"]
     spp = scene["numerics.steps_per_period"]
     n_steps = int(round(periods * spp))
