@@ -189,6 +189,21 @@ def test_unreachable_scheduler_fails_fast(files, capsys):
     assert "cannot connect to a dask.distributed scheduler within 1 s" in line
 
 
+@pytest.mark.parametrize("address", ["tcp://127.0.0.1:1", "nonsense", "foo://x", "tcp://host", "inproc://x"])
+def test_a_failed_scheduler_leaves_dask_alone(files, capsys, address):
+    """A Client that fails on a malformed address used to stay registered as dask's default scheduler (later dask
+    calls in the process, e.g. reading a store, hung on it): malformed addresses are refused before a Client exists,
+    and the Client is never the default."""
+    import dask
+    from distributed.client import _get_global_client
+
+    spec = spec_file(files)
+    args = ["--scheduler", address, "--scheduler-timeout", "0.5", "--quiet"]
+    line = one_line_error(["scan", spec, "--out", files / "s.zarr"] + args, capsys)
+    assert "cannot connect" in line
+    assert dask.config.get("scheduler", None) != "dask.distributed" and _get_global_client() is None
+
+
 def test_missing_optional_dependency_is_one_line(files, capsys, monkeypatch):
     """main() prints errors.require's ImportError (with its pip line) as one error line, exit 2."""
     import warpmoth.scan

@@ -362,16 +362,20 @@ if click is not None:
         client = _connect(scheduler, scheduler_timeout) if scheduler else None
         t0 = time.perf_counter()
         reports = []
-        ds = run_scan(
-            spec,
-            out,
-            batch=batch,
-            device=device,
-            client=client,
-            progress=not quiet,
-            devices=devs,
-            on_verify=reports.append,
-        )
+        try:
+            ds = run_scan(
+                spec,
+                out,
+                batch=batch,
+                device=device,
+                client=client,
+                progress=not quiet,
+                devices=devs,
+                on_verify=reports.append,
+            )
+        finally:
+            if client is not None:
+                client.close()
         msg = format_report(out, reports[0]) if reports else None
         if verify is not None:
             click.echo(msg or f"verified {out}: no damage found")
@@ -386,7 +390,19 @@ if click is not None:
 
         distributed = require("distributed", "scan")
         try:
-            return distributed.Client(address, timeout=timeout)
+            # a malformed address is refused before a Client exists (a Client that fails on one is left half-made:
+            # registered as dask's default scheduler, which hangs later dask calls in this process, and noisy at exit)
+            from distributed.comm.addressing import parse_address, parse_host_port
+            from distributed.comm.registry import get_backend
+
+            scheme, loc = parse_address(address)
+            if scheme == "inproc":
+                raise ValueError("an inproc:// scheduler exists only inside its own process")
+            get_backend(scheme)
+            if scheme in ("tcp", "tls", "ws", "wss"):
+                parse_host_port(loc)
+            # not the default scheduler either: the store's reads stay local
+            return distributed.Client(address, timeout=timeout, set_as_default=False)
         except Exception as e:  # OSError (timed out, refused), ValueError (no port, unknown scheme), ...
             msg = " ".join(str(e).split()) or type(e).__name__
             raise WarpmothError(
