@@ -66,7 +66,7 @@ def test_grid_and_random_designs_are_unchanged():
 
 
 def test_sampling_errors_name_the_choices():
-    with pytest.raises(warpmoth.SceneError, match="'sobol', 'halton'"):
+    with pytest.raises(warpmoth.ScanSpecError, match="'sobol', 'halton'"):
         designs("latin")
 
 
