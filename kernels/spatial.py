@@ -32,6 +32,26 @@ def kernel_module(S, part: str):
     return mod
 
 
+def kernels_cached(precision: str, device) -> bool:
+    """Whether Warp's kernel cache holds a build of every forward module of this precision for this kind of device
+    (a cheap look at the cache folder, for the first-use announcement; a stale build of older code also counts)."""
+    from pathlib import Path
+
+    wp.init()
+    root = Path(wp.config.kernel_cache_dir or "")
+    if not root.is_dir():
+        return False
+    kind = "cpu" if str(device).startswith("cpu") else "sm"
+    return all(
+        any(
+            kind in "".join(f.name for f in d.iterdir())
+            for d in root.glob(f"wp_warpmoth_{p}_{precision}_*")
+            if d.is_dir()
+        )
+        for p in MODULE_PARTS
+    )
+
+
 def load_kernels(S, device):
     """Compile (or load from the kernel cache) every part of the forward kernels of scalar type S on ``device``, the
     parts in parallel (NVRTC / clang in worker threads)."""

@@ -67,7 +67,11 @@ if click is not None:
     @click.option("--batch", default=1, show_default=True, help="instances simulated at once")
     @click.option("--device", default="cpu", show_default=True, help="cpu, cuda or cuda:N")
     @click.option(
-        "--out", "out", default="out", show_default=True, type=click.Path(file_okay=False), help="output folder"
+        "--out",
+        "out",
+        default=None,
+        type=click.Path(file_okay=False),
+        help="output folder [default: out; if out/ holds an earlier finished result, a fresh out-1/, out-2/, ...]",
     )
     @click.option("--record-every", default=1, show_default=True, help="record every k-th step")
     @click.option("--snapshots", default=0, show_default=True, help="number of internal-wrench (Lambda) snapshots")
@@ -136,7 +140,9 @@ if click is not None:
 
         sc = _scene(scene_name, sets + ((f"thorax.mode={mode}",) if mode else ()))
         params = dict(parse_vary(v, batch) for v in varies) or None
-        outdir = Path(out)
+        outdir, note = _fresh_default_out(out)
+        if note:
+            click.echo(note, err=True)
         traj_path, summary_path = outdir / "trajectory.npz", outdir / "summary.json"
         ck, ck_t = outdir / "checkpoint", outdir / "checkpoint_tethered"
         twin = tethered and sc["thorax.mode"] == "free"
@@ -145,7 +151,10 @@ if click is not None:
             raise SceneError(f"--out '{outdir}': exists and is not a folder")
         for p in (traj_path, summary_path, ck, ck_t):
             check_not_symlink(p)
+        t_compile = _announce_kernels(sc, device, quiet)
         sim = Simulator(sc, batch=batch, device=device, params=params)
+        if t_compile is not None:
+            click.echo(f"… compiled in {time.perf_counter() - t_compile:.1f} s", err=True)
         nsteps, _ = sim._record_count(periods, record_every)  # periods / record_every refused here, not mid-way
         nodes = None
         if usd:
@@ -163,16 +172,32 @@ if click is not None:
                 if p.exists():
                     RunCheckpoint(p, "").remove_folder()
                     click.echo(f"--restart: removed {p}", err=True)
-        kw = dict(periods=periods, record_every=record_every, progress=not quiet, keep_checkpoint=True)
-        res = _run_resumable(sim, ck, snapshots=snapshots or None, record_nodes=nodes, **kw)
-        tres = _run_resumable(tsim, ck_t, **kw) if twin else None
+        kw = dict(periods=periods, record_every=record_every, keep_checkpoint=True)
+        current = sim
+        try:
+            res = _run_resumable(
+                sim,
+                ck,
+                snapshots=snapshots or None,
+                record_nodes=nodes,
+                progress=False if quiet else sc["thorax.mode"],
+                **kw,
+            )
+            t_twin = time.perf_counter()
+            current = tsim
+            tres = _run_resumable(tsim, ck_t, progress=False if quiet else "tethered twin", **kw) if twin else None
+            t_twin = time.perf_counter() - t_twin
+        except KeyboardInterrupt:
+            step = getattr(current, "current_step", 0) if current is not None else 0
+            raise _Interrupted(f"interrupted at step {step} — run the same command to resume") from None
         # outputs: each written atomically; results first, the USD stage last; the checkpoints go only at the end
         res.save_npz(traj_path)
         summary = summary_document(res, periods, tres)
         atomic_write_text(summary_path, dumps_strict(summary, indent=2) + "\n")
         click.echo(
             f"wrote {summary_path} and {traj_path} "
-            f"({res.time.shape[0]} records x {batch} instances, {res.wall_time:.2f} s)"
+            f"({res.time.shape[0]} records x {batch} instances, {res.wall_time:.2f} s"
+            + (f"; tethered twin {t_twin:.2f} s)" if twin else ")")
         )
         if usd:
             _export_usd_atomic(res, Path(usd), fps or None)
@@ -495,6 +520,9 @@ def main(argv=None):
         return cli.main(args=argv, prog_name="warpmoth", standalone_mode=False)
     except WarpmothError as e:  # every named error: scene, spec, store, checkpoint, device, resources
         return _fail(str(e))
+    except _Interrupted as e:
+        print(f"warpmoth: {e}", file=sys.stderr)
+        return 130
     except ImportError as e:  # a missing optional dependency (errors.require names the pip line)
         return _fail(str(e).removeprefix("warpmoth: "))
     except click.exceptions.ClickException as e:
@@ -507,6 +535,38 @@ def main(argv=None):
     except OSError as e:  # the environment: full disk, I/O error, permissions changed mid-run
         where = f" '{e.filename}'" if getattr(e, "filename", None) else ""
         return _fail(f"{e.strerror or e}{where}")
+
+
+class _Interrupted(Exception):
+    """Ctrl-C during a run (its checkpoint stays: the same command resumes)."""
+
+
+def _fresh_default_out(out):
+    """--out: the given folder; by default ``out``, or the first of out-1, out-2, ... that does not hold a finished
+    result (summary.json without a checkpoint to resume), so that an earlier result is never overwritten silently."""
+    if out is not None:
+        return Path(out), None
+    base = Path("out")
+
+    def finished(p: Path) -> bool:
+        return (p / "summary.json").exists() and not (p / "checkpoint").exists()
+
+    cand, k = base, 0
+    while finished(cand):
+        k += 1
+        cand = Path(f"out-{k}")
+    return cand, (f"out/ holds an earlier result: writing to {cand}/" if k else None)
+
+
+def _announce_kernels(sc, device, quiet: bool):
+    """First use: say that the kernels compile (once per machine) and how long it took."""
+    from .kernels.spatial import kernels_cached
+
+    prec = sc["numerics.precision"]
+    if quiet or kernels_cached(prec, device):
+        return None
+    click.echo(f"compiling the kernels for {prec} on {device}, once per machine (cached afterwards)…", err=True)
+    return time.perf_counter()
 
 
 def _fail(msg: str) -> int:

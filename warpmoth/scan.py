@@ -339,6 +339,8 @@ def _metrics(m: dict, spec: ScanSpec) -> dict[str, np.ndarray]:
 def worker_device(devices: list[str], dask_worker=None) -> str:
     """The device of the Dask worker running this task: devices[worker name % len(devices)] (LocalCluster names
     its workers 0, 1, ...), so each worker stays pinned to its own GPU."""
+    if os.environ.get("WARPMOTH_DASK_CUDA") == "1":  # a dask-cuda worker: its own GPU is the first visible one
+        return "cuda:0"
     if dask_worker is None:
         from distributed import get_worker
 
@@ -348,7 +350,12 @@ def worker_device(devices: list[str], dask_worker=None) -> str:
     return devices[k % len(devices)]
 
 
-def run_designs(spec_dict: dict, values: np.ndarray, device: str | list[str] = "cpu") -> dict[str, np.ndarray]:
+def run_designs(
+    spec_dict: dict,
+    values: np.ndarray,
+    device: str | list[str] = "cpu",
+    progress: Callable[[float], None] | None = None,
+) -> dict[str, np.ndarray]:
     """Simulate one batch of designs ([n, n_params] values) in one Simulator; returns metrics and status per design.
     Designs whose parameters break the scene rules are not simulated (status -1, metrics NaN).  ``device`` may be a
     list: the Dask worker's own entry is used (:func:`worker_device`)."""
@@ -373,7 +380,10 @@ def run_designs(spec_dict: dict, values: np.ndarray, device: str | list[str] = "
     }
     steps = base["numerics.steps_per_period"]
     rec = spec.record_every or max(1, steps // 50)
-    m = Simulator(base, batch=n, device=device, params=params).run_metrics(periods=spec.periods, record_every=rec)
+    cb = None if progress is None else (lambda done, total: progress(done / total))
+    m = Simulator(base, batch=n, device=device, params=params).run_metrics(
+        periods=spec.periods, record_every=rec, progress=cb
+    )
     out = _metrics(m, spec)
     status = m["status"].astype(np.int64)
     status[~valid] = STATUS_INVALID
@@ -1002,11 +1012,9 @@ def _compute(spec, st, names, values, todo, batch, n, n_good, device, client, de
     if devices:
         devices = [str(d) for d in devices]
         if client is None and todo:
-            from distributed import Client, LocalCluster
+            from distributed import Client
 
-            own_cluster = LocalCluster(
-                n_workers=len(devices), threads_per_worker=1, processes=True, dashboard_address=None
-            )
+            own_cluster = _local_cluster(devices)
             client = Client(own_cluster)
         device = devices
     bar = _bar(progress, n, n_good)
@@ -1025,7 +1033,18 @@ def _compute(spec, st, names, values, todo, batch, n, n_good, device, client, de
 
     if client is None:
         for a, b in todo:
-            finish(a, b, run_designs(sd, values[a:b], device))
+            # the bar advances within a batch (per record of its run), then the batch counts exactly on finish
+            partial = [0.0]
+
+            def within(frac, a=a, b=b, partial=partial):
+                if bar and hasattr(bar, "fraction"):
+                    bar.fraction((b - a) * frac - partial[0])
+                    partial[0] = (b - a) * frac
+
+            out = run_designs(sd, values[a:b], device, progress=within)
+            if bar and hasattr(bar, "fraction"):
+                bar.fraction(-partial[0])
+            finish(a, b, out)
     elif todo:
         from distributed import as_completed
 
@@ -1044,6 +1063,31 @@ def _compute(spec, st, names, values, todo, batch, n, n_good, device, client, de
         bar(0, close=True)
 
 
+def _local_cluster(devices: list[str]):
+    """One local Dask worker per device, pinned to it by worker name (:func:`worker_device`).  Every device is checked
+    here first (a named DeviceError before any worker starts).  Where dask-cuda is installed and every device is a
+    GPU, its LocalCUDACluster starts the workers (one per GPU, CUDA_VISIBLE_DEVICES set per worker); else a
+    LocalCluster of processes."""
+    from .simulator import _check_device
+
+    for d in devices:
+        _check_device(d)
+    if all(d.startswith("cuda") for d in devices):
+        try:
+            from dask_cuda import LocalCUDACluster
+        except ImportError:
+            LocalCUDACluster = None
+        if LocalCUDACluster is not None:  # pragma: no cover - needs GPUs and dask-cuda
+            ids = ",".join(d.split(":")[1] if ":" in d else "0" for d in devices)
+            # each worker sees its own GPU first (as cuda:0); the marker tells worker_device so
+            return LocalCUDACluster(
+                CUDA_VISIBLE_DEVICES=ids, threads_per_worker=1, dashboard_address=None, env={"WARPMOTH_DASK_CUDA": "1"}
+            )
+    from distributed import LocalCluster
+
+    return LocalCluster(n_workers=len(devices), threads_per_worker=1, processes=True, dashboard_address=None)
+
+
 def _bar(progress, total, initial):
     if not progress:
         return None
@@ -1059,6 +1103,7 @@ def _bar(progress, total, initial):
         else:
             t.update(k)
 
+    update.fraction = lambda k: t.update(k)  # a fractional advance within a batch (taken back when it finishes)
     return update
 
 

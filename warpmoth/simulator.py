@@ -16,6 +16,7 @@ import json
 import math
 import os
 import shutil
+import sys
 import time as _time
 from dataclasses import dataclass
 from typing import Any, Callable
@@ -354,7 +355,13 @@ class Simulator:
             )
         return o
 
-    def run_metrics(self, periods: float, record_every: int = 1, use_graph: bool = True) -> dict[str, np.ndarray]:
+    def run_metrics(
+        self,
+        periods: float,
+        record_every: int = 1,
+        use_graph: bool = True,
+        progress: Callable[[int, int], None] | None = None,
+    ) -> dict[str, np.ndarray]:
         """The metrics of :data:`warpmoth.metrics.METRICS` per instance, accumulated on the device at the records (no
         host copy per record; the same accumulator and definitions as ``run``'s ``Result.metrics``), plus
         ``weight_N`` and ``status``."""
@@ -377,6 +384,8 @@ class Simulator:
                 inputs=[self.model_data, self.S(float(w[k])), a.data, self._obs_sweep, self._obs, self._lam],
                 outputs=[acc],
             )
+            if progress is not None:
+                progress(step, nsteps)
         A = _struct_numpy(acc)
         last = a.numpy()
         g = np.linalg.norm(self.model.value("environment.gravity"), axis=-1)
@@ -479,7 +488,7 @@ class Simulator:
         periods: float = 5,
         record_every: int = 1,
         snapshots: int | list[int] | None = None,
-        progress: bool | Callable[[int, int], None] = False,
+        progress: bool | str | Callable[[int, int], None] | None = None,
         initial: State | None = None,
         record_nodes: list[int] | None = None,
         use_graph: bool = True,
@@ -553,6 +562,7 @@ class Simulator:
                 k = min(target - step, 50)
                 self.advance(a, k, use_graph=use_graph)
                 step += k
+                self.current_step = step  # where an interruption leaves the run (the CLI reports it)
                 if bar is not None:
                     bar(step, nsteps)
             o = self.observe(a, internal_wrench=True, copy_field=rec.needs_field(ri))
@@ -656,7 +666,11 @@ def _flag_nonfinite_metrics(status: np.ndarray, acc: np.ndarray, nsteps: int) ->
 
 
 def _progress(progress, total):
-    if progress is False or progress is None:
+    """The run's progress reporter: None/False nothing (None: a bar when stderr is a terminal), a callable
+    ``(done, total)``, True a tqdm bar, a string a tqdm bar with that label."""
+    if progress is None:
+        progress = sys.stderr.isatty()
+    if progress is False:
         return None
     if callable(progress):
         return progress
@@ -664,7 +678,7 @@ def _progress(progress, total):
         from tqdm import tqdm
     except ImportError:  # pragma: no cover
         return None
-    bar = tqdm(total=total, unit="step", desc="warpmoth")
+    bar = tqdm(total=total, unit="step", desc=progress if isinstance(progress, str) else "warpmoth")
 
     def update(done, tot):
         bar.update(done - bar.n)
