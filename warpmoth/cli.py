@@ -91,9 +91,32 @@ if click is not None:
         "--usd-instances",
         default="4",
         show_default=True,
-        help="instances in the stage: a count K (the first K) or a comma list of indices",
+        help="instances in the stage / video (node data saved): a count K (the first K) or a comma list of indices",
     )
     @click.option("--fps", default=0.0, show_default=True, help="USD frame rate (0: one frame per recorded step)")
+    @click.option(
+        "--video",
+        "video",
+        default=None,
+        type=click.Path(dir_okay=False),
+        help="also write an animation (.gif or .mp4) of the --usd-instances (needs warpmoth[video] for .mp4); "
+        "node data are then saved in trajectory.npz (warpmoth animate OUT redraws it)",
+    )
+    @click.option(
+        "--video-field",
+        default="torsion",
+        show_default=True,
+        type=click.Choice(["torsion", "bending_n", "bending_a"]),
+        help="wing colouring of --video",
+    )
+    @click.option(
+        "--video-view",
+        default="side",
+        show_default=True,
+        type=click.Choice(["side", "front", "top", "follow"]),
+        help="camera of --video",
+    )
+    @click.option("--slowmo", default=50.0, show_default=True, help="slow-motion factor of --video")
     @click.option(
         "--tethered/--no-tethered",
         default=True,
@@ -118,6 +141,10 @@ if click is not None:
         usd,
         usd_instances,
         fps,
+        video,
+        video_field,
+        video_view,
+        slowmo,
         tethered,
         restart,
         quiet,
@@ -145,6 +172,13 @@ if click is not None:
             raise SceneError(f"--out '{outdir}': exists and is not a folder")
         sim = Simulator(sc, batch=batch, device=device, params=params)
         nodes = None
+        if video:
+            from .animate import check_video_path
+
+            check_video_path(video, "--video")
+            if not (slowmo > 0 and slowmo != float("inf")):
+                raise SceneError(f"--slowmo = {slowmo}: must be a number > 0")
+            nodes = _instances(usd_instances, batch)
         if usd:
             _check_usd_path(Path(usd))
             nodes = _instances(usd_instances, batch)
@@ -179,6 +213,11 @@ if click is not None:
         if usd:
             _export_usd_atomic(res, Path(usd), fps or None)
             click.echo(f"wrote {usd} ({len(nodes)} instances, {res.time.shape[0]} frames)")
+        if video:
+            from .animate import animate
+
+            info = animate(res, video, field=video_field, view=video_view, slowmo=slowmo)
+            click.echo(f"wrote {video} ({info['frames']} frames, {info['frames_per_second']:.0f} frames/s)")
         for p in (ck, ck_t):
             RunCheckpoint(p, "").remove_folder()
 
@@ -266,6 +305,60 @@ if click is not None:
         from .usd import preview as _preview
 
         click.echo(f"wrote {_preview(usd_file, frame, out)}")
+
+
+if click is not None:
+
+    @cli.command()
+    @click.argument("source", type=click.Path(exists=True))
+    @click.option("--out", "out", default="moth.gif", show_default=True, help="animation to write: .gif or .mp4")
+    @click.option(
+        "--field",
+        default="torsion",
+        show_default=True,
+        type=click.Choice(["torsion", "bending_n", "bending_a"]),
+        help="wing colouring: an angular component of the internal wrench Lambda (N m)",
+    )
+    @click.option(
+        "--view",
+        default="side",
+        show_default=True,
+        type=click.Choice(["side", "front", "top", "follow"]),
+        help="camera",
+    )
+    @click.option("--slowmo", default=50.0, show_default=True, help="slow-motion factor (simulated time x slowmo)")
+    @click.option("--fps", default=25.0, show_default=True, help="video frames per second")
+    @click.option("--instances", default=None, help="comma list of instance indices (default: all with node data)")
+    @click.option("--start", default=None, type=float, help="start of the window, simulated ms (default: first record)")
+    @click.option("--end", default=None, type=float, help="end of the window, simulated ms (default: last record)")
+    @click.option("--size", default="800x450", show_default=True, help="frame size in pixels, WxH")
+    def animate(source, out, field, view, slowmo, fps, instances, start, end, size):
+        """Animate SOURCE (a `warpmoth run` folder with node data, i.e. run with --video or --usd, its trajectory.npz,
+        or a USD stage) to a GIF or MP4: deformed wings coloured by FIELD, leading edges, reaction arrows, thorax
+        trail and a clock in simulated ms."""
+        from .animate import animate as _animate
+
+        try:
+            w, h = (int(v) for v in size.lower().split("x"))
+            inst = None if instances is None else [int(v) for v in instances.split(",") if v.strip()]
+        except ValueError:
+            raise SceneError(f"--size {size!r} / --instances {instances!r}: WxH and a comma list of integers") from None
+        info = _animate(
+            source,
+            out,
+            field=field,
+            view=view,
+            slowmo=slowmo,
+            fps=fps,
+            instances=inst,
+            start=None if start is None else start * 1e-3,
+            end=None if end is None else end * 1e-3,
+            size=(w, h),
+        )
+        click.echo(
+            f"wrote {info['path']} ({info['frames']} frames, {info['frames'] / fps:.1f} s of video, "
+            f"{info['frames_per_second']:.0f} frames/s)"
+        )
 
 
 if click is not None:

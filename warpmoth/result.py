@@ -40,6 +40,9 @@ RECORDED = (
     "kinetic_energy",
 )
 
+# node data of the instances recorded with ``Simulator.run(record_nodes=[...])`` (saved when present)
+NODE_ARRAYS = ("node_instances", "node_R", "node_p", "node_lambda", "node_chord", "leading_edge_radius")
+
 QUATERNION_ORDER = "(w, x, y, z): scalar first, unit quaternion of the thorax attitude (thorax frame -> world frame)"
 
 
@@ -270,6 +273,8 @@ class Result:
         out = {k: getattr(self, k) for k in RECORDED + ("total_mass", "status", "record_steps", "peak_internal_torque")}
         if self.internal_wrench is not None:
             out.update(snapshot_time=self.snapshot_time, internal_wrench=self.internal_wrench, node_x=self.node_x)
+        if self.node_R is not None:  # node data of the recorded instances (record_nodes): USD / video export
+            out.update({k: np.asarray(getattr(self, k)) for k in NODE_ARRAYS})
         for k, v in self.params.items():
             out[f"param:{k}"] = v
         for k, v in self.metrics.items():
@@ -575,6 +580,8 @@ def flag_nonfinite_records(res: Result):
     T, B = res.time.shape
     bad = np.zeros((T, B), dtype=bool)
     for k, v in res.arrays().items():
+        if k in NODE_ARRAYS:  # indexed by the recorded instances, not the batch
+            continue
         if isinstance(v, np.ndarray) and v.ndim >= 2 and v.shape[:2] == (T, B) and v.dtype.kind == "f":
             bad |= ~np.isfinite(v.reshape(T, B, -1)).all(axis=2)
     for b in np.nonzero(bad.any(axis=0) & (res.status == 0))[0]:

@@ -1,0 +1,119 @@
+"""Animations (warpmoth animate, run --video): files decode, frame counts, frames change, refusals before any work,
+node data saved and loaded with the run."""
+
+import json
+import sys
+
+import numpy as np
+import pytest
+
+import warpmoth
+from warpmoth.result import NODE_ARRAYS, QUANTITIES, Result
+
+pytest.importorskip("matplotlib")
+Image = pytest.importorskip("PIL.Image")
+from warpmoth.animate import animate  # noqa: E402
+from warpmoth.cli import main  # noqa: E402
+
+SMALL = {"numerics.nodes": 8, "numerics.steps_per_period": 80}
+
+
+@pytest.fixture(scope="module")
+def small_result():
+    sc = warpmoth.load_scene("hawkmoth", SMALL)
+    sim = warpmoth.Simulator(sc, batch=3, params={"kinematics.flap.amplitude_deg": [40.0, 55.0, 70.0]})
+    return sim.run(periods=0.5, record_nodes=[0, 2])
+
+
+def gif_frames(path):
+    im = Image.open(path)
+    out = []
+    for i in range(im.n_frames):
+        im.seek(i)
+        out.append(np.asarray(im.convert("RGB"), dtype=np.int16))
+    return out
+
+
+def mp4_frames(path):
+    imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg")
+    gen = imageio_ffmpeg.read_frames(str(path))
+    meta = next(gen)
+    w, h = meta["size"]
+    return meta, [np.frombuffer(f, np.uint8).reshape(h, w, 3).astype(np.int16) for f in gen]
+
+
+def test_node_data_saved_and_loaded_with_units(small_result, tmp_path):
+    small_result.save_npz(tmp_path / "trajectory.npz")
+    back = Result.load(tmp_path)
+    for k in NODE_ARRAYS:
+        np.testing.assert_array_equal(getattr(back, k), getattr(small_result, k), err_msg=k)
+        assert QUANTITIES[k].units and len(QUANTITIES[k].dims) == np.ndim(getattr(back, k)), k
+    units = json.loads(str(np.load(tmp_path / "trajectory.npz")["meta:units"]))
+    assert units["node_p"]["units"] == "m" and units["node_lambda"]["units"] == "N (force), N m (moment)"
+
+
+def test_gif_and_mp4_decode_with_the_expected_frames(small_result, tmp_path):
+    # 0.5 period at 25 Hz = 20 ms; slow motion x10 at 25 frames/s: one frame per 4 ms of simulation -> 6 frames
+    info = animate(small_result, tmp_path / "m.gif", slowmo=10, fps=25, size=(320, 180))
+    frames = gif_frames(tmp_path / "m.gif")
+    assert info["frames"] == len(frames) == 6 and frames[0].shape == (180, 320, 3)
+    diffs = [np.abs(a - b)[40:].sum(-1) > 30 for a, b in zip(frames, frames[1:])]  # below the clock
+    assert all(d.mean() > 0.002 for d in diffs)  # the wings move between every pair of frames
+    assert frames[0].std() > 20  # not blank
+    info = animate(small_result, tmp_path / "m.mp4", view="follow", field="bending_n", slowmo=10, size=(320, 180))
+    meta, frames = mp4_frames(tmp_path / "m.mp4")
+    assert info["frames"] == len(frames) == 6 and tuple(meta["size"]) == (320, 180) and meta["fps"] == 25
+    assert all((np.abs(a - b)[40:].sum(-1) > 30).mean() > 0.002 for a, b in zip(frames, frames[1:]))
+    # one instance of the two recorded, another camera: a different picture
+    animate(small_result, tmp_path / "one.gif", instances=[2], view="top", slowmo=10, size=(320, 180))
+    one = gif_frames(tmp_path / "one.gif")
+    assert len(one) == 6 and np.abs(one[0] - gif_frames(tmp_path / "m.gif")[0]).mean() > 5
+
+
+def test_cli_run_video_saves_node_data_and_animate_redraws_it(tmp_path):
+    out = tmp_path / "run"
+    args = ["run", "--periods", "0.5", "--batch", "2", "--out", str(out), "--quiet", "--no-tethered"]
+    args += ["--video", str(tmp_path / "v.gif"), "--slowmo", "10", "--usd-instances", "0,1"]
+    args += [f"--set=numerics.nodes={SMALL['numerics.nodes']}", "--set=numerics.steps_per_period=80"]
+    assert main(args) in (None, 0)
+    assert len(gif_frames(tmp_path / "v.gif")) == 6
+    res = Result.load(out)
+    assert res.node_R.shape[:4] == (res.time.shape[0], 2, 2, 8) and list(res.node_instances) == [0, 1]
+    code = main(["animate", str(out), "--out", str(tmp_path / "w.mp4"), "--slowmo", "20", "--view", "front"])
+    assert code in (None, 0)
+    assert len(mp4_frames(tmp_path / "w.mp4")[1]) == 11  # 20 ms at 1 frame / 2 ms
+
+
+def test_refused_before_any_work(small_result, tmp_path, capsys, monkeypatch):
+    out = tmp_path / "run"
+    # a bad extension: refused before the simulation (no output folder made)
+    assert main(["run", "--periods", "0.5", "--out", str(out), "--video", str(tmp_path / "v.avi"), "--quiet"]) == 2
+    assert "extension must be .gif or .mp4" in capsys.readouterr().err and not out.exists()
+    assert main(["run", "--out", str(out), "--video", str(tmp_path / "no" / "v.gif"), "--quiet"]) == 2
+    assert "does not exist" in capsys.readouterr().err and not out.exists()
+    # a run without node data: animate names the options that record it, writes nothing
+    plain = warpmoth.Simulator(warpmoth.load_scene("hawkmoth", SMALL)).run(periods=0.1)
+    plain.save_npz(tmp_path / "trajectory.npz")
+    assert main(["animate", str(tmp_path), "--out", str(tmp_path / "x.gif")]) == 2
+    assert "no node data" in capsys.readouterr().err and not (tmp_path / "x.gif").exists()
+    with pytest.raises(warpmoth.SceneError, match="extension must be"):
+        animate(small_result, tmp_path / "x.png")
+    with pytest.raises(warpmoth.SceneError, match="field"):
+        animate(small_result, tmp_path / "x.gif", field="lift")
+    with pytest.raises(warpmoth.SceneError, match="instance 1: has no node data"):
+        animate(small_result, tmp_path / "x.gif", instances=[1])
+    monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)  # not installed: a pip hint, before anything
+    with pytest.raises(warpmoth.SceneError, match=r"pip install 'warpmoth\[video\]'"):
+        animate(small_result, tmp_path / "x.mp4")
+    assert not any(p.suffix in (".gif", ".mp4") for p in tmp_path.iterdir())
+
+
+def test_animate_a_usd_stage(small_result, tmp_path):
+    pytest.importorskip("pxr")
+    from warpmoth.usd import export_usd
+
+    export_usd(small_result, tmp_path / "m.usda", chord_points=3)
+    info = animate(tmp_path / "m.usda", tmp_path / "s.gif", slowmo=10, size=(320, 180))
+    assert info["frames"] == len(gif_frames(tmp_path / "s.gif")) == 6
+    with pytest.raises(warpmoth.SceneError, match="stores only the torsion"):
+        animate(tmp_path / "m.usda", tmp_path / "s.gif", field="bending_a")
