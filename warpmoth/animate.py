@@ -40,15 +40,17 @@ VIEWS = {  # name -> (elevation, azimuth) in degrees (matplotlib's convention), 
 EXTENSIONS = (".gif", ".mp4")
 
 
-def check_video_path(path, what: str = "video") -> Path:
-    """Refuse what the writer would refuse after the work: extension, missing writer, missing folder, symlink."""
+def check_video_path(path, what: str = "video", made=None) -> Path:
+    """Refuse what the writer would refuse after the work: extension, missing writer, missing folder (other than
+    ``made``, a folder that will be created first), symlink."""
     from ._io import check_not_symlink
 
     path = Path(path)
     if path.suffix.lower() not in EXTENSIONS:
         raise SceneError(f"{what} '{path}': the extension must be .gif or .mp4")
     check_not_symlink(path, what)
-    if str(path.parent) and not path.parent.is_dir():
+    made = made is not None and Path(made).resolve() == path.parent.resolve()
+    if str(path.parent) and not path.parent.is_dir() and not made:
         raise SceneError(f"{what} '{path}': the folder '{path.parent}' does not exist")
     _writer_class(path.suffix.lower())
     return path
@@ -325,8 +327,9 @@ def _render(tracks, out, writer_cls, field, view, slowmo, fps, rng, w_px, h_px, 
     ncols = min(K, 3)
     nrows = int(np.ceil(K / ncols))
     fig = plt.figure(figsize=(w_px / dpi, h_px / dpi), dpi=dpi)
-    top = 0.86 if nrows == 1 else 0.9
-    gs = fig.add_gridspec(nrows, ncols, left=0.07, right=0.86, bottom=0.1, top=top, wspace=0.25, hspace=0.3)
+    W, H = w_px / dpi, h_px / dpi  # margins in inches, whatever the frame size
+    left, right, bottom, top = 0.65 / W, 1 - 1.25 / W, 0.5 / H, 1 - 0.6 / H
+    gs = fig.add_gridspec(nrows, ncols, left=left, right=right, bottom=bottom, top=top, wspace=0.3, hspace=0.35)
     bpts, bcounts, bidx = _ellipsoid(np.ones(3), nu=12, nv=8)
     bfaces, o = [], 0
     for n in bcounts:
@@ -349,7 +352,8 @@ def _render(tracks, out, writer_cls, field, view, slowmo, fps, rng, w_px, h_px, 
             half = 1.15 * max(np.abs(sx - c[:, :1]).max(), np.abs(sy - c[:, 1:]).max())
         else:
             lo, hi = np.array([sx.min(), sy.min()]), np.array([sx.max(), sy.max()])
-            c0, half = (lo + hi) / 2, 0.55 * max(*(hi - lo)) + 1e-9
+            c0, ext = (lo + hi) / 2, (hi - lo) / 2  # half extents, screen x and y
+            half = None
         ax.set_aspect("equal")
         if labels:
             ax.set_xlabel(f"{labels[0]} (mm)"), ax.set_ylabel(f"{labels[1]} (mm)")
@@ -357,7 +361,7 @@ def _render(tracks, out, writer_cls, field, view, slowmo, fps, rng, w_px, h_px, 
             ax.set_xticks([]), ax.set_yticks([])
         ax.set_title(tr.label, fontsize=9)
         ax.grid(alpha=0.25)
-        pc = PolyCollection([], edgecolors=(0, 0, 0, 0.2), linewidths=0.3, zorder=2)
+        pc = PolyCollection([], edgecolors=(0, 0, 0, 0.2 if N <= 16 else 0.1), linewidths=0.3, zorder=2)
         ax.add_collection(pc)
         lines = [ax.plot([], [], "-", color="0.1", lw=1.6, zorder=3)[0] for _ in (0, 1)]
         arrows = []
@@ -384,15 +388,19 @@ def _render(tracks, out, writer_cls, field, view, slowmo, fps, rng, w_px, h_px, 
             )
         )  # fmt: skip
         if view != "follow":
-            ax.set_xlim((c0[0] - half * w_ratio(ax)) * 1e3, (c0[0] + half * w_ratio(ax)) * 1e3)
-            ax.set_ylim((c0[1] - half) * 1e3, (c0[1] + half) * 1e3)
-    cax = fig.add_axes([0.89, 0.15, 0.022, 0.65])
+            q = w_ratio(ax)
+            hy = 1.08 * max(ext[1], ext[0] / q) + 1e-9
+            ax.set_xlim((c0[0] - hy * q) * 1e3, (c0[0] + hy * q) * 1e3)
+            ax.set_ylim((c0[1] - hy) * 1e3, (c0[1] + hy) * 1e3)
+    cax = fig.add_axes([1 - 1.0 / W, bottom + 0.1 * (top - bottom), 0.14 / W, 0.8 * (top - bottom)])
     sm = plt.cm.ScalarMappable(norm=norm, cmap=cmap)
     cb = fig.colorbar(sm, cax=cax)
     cb.set_label(f"{FIELDS[field][1]} (mN m)")
-    clock = fig.text(0.07, 0.95, "", fontsize=11, family="monospace", va="center")
-    fig.text(0.86, 0.95, f"view: {view}   slow motion x{slowmo:g}", fontsize=9, ha="right", va="center")
-    fig.text(0.86, 0.02, "arrows: reaction force F_j at the wing roots", fontsize=7, ha="right", color="tab:green")
+    ytxt = 1 - 0.22 / H
+    clock = fig.text(left, ytxt, "", fontsize=11, family="monospace", va="center")
+    fig.text(right, ytxt, f"view: {view}   slow motion x{slowmo:g}", fontsize=9, ha="right", va="center")
+    fig.text(1 - 0.08 / W, 0.1 / H, "green arrows: reaction force $F_j$ at the wing roots", fontsize=7, ha="right",
+             va="bottom", color="tab:green")  # fmt: skip
 
     def draw(i):
         for st in state:

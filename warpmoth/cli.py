@@ -175,7 +175,7 @@ if click is not None:
         if video:
             from .animate import check_video_path
 
-            check_video_path(video, "--video")
+            check_video_path(video, "--video", made=outdir)
             if not (slowmo > 0 and slowmo != float("inf")):
                 raise SceneError(f"--slowmo = {slowmo}: must be a number > 0")
             nodes = _instances(usd_instances, batch)
