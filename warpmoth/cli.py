@@ -300,11 +300,14 @@ if click is not None:
     @click.argument("usd_file", type=click.Path(exists=True, dir_okay=False))
     @click.option("--frame", default=0.0, show_default=True, help="time code to draw")
     @click.option("--out", "out", default="preview.png", show_default=True, help="PNG to write")
-    def preview(usd_file, frame, out):
-        """Draw the meshes of a USD stage at one time code (matplotlib, from the stage)."""
+    @click.option("--elev", default=25.0, show_default=True, help="camera elevation (deg)")
+    @click.option("--azim", default=-60.0, show_default=True, help="camera azimuth (deg)")
+    def preview(usd_file, frame, out, elev, azim):
+        """Draw a USD stage at one time code (matplotlib, from the stage): meshes, leading edges, reaction arrows and
+        the colour bar of the wing colours."""
         from .usd import preview as _preview
 
-        click.echo(f"wrote {_preview(usd_file, frame, out)}")
+        click.echo(f"wrote {_preview(usd_file, frame, out, elev=elev, azim=azim)}")
 
 
 if click is not None:
@@ -371,11 +374,16 @@ if click is not None:
     @click.option("--periods", default=5.0, show_default=True, help="flapping periods to simulate")
     @click.option("--device", default="cpu", show_default=True, help="cpu, cuda or cuda:N")
     @click.option("--set", "sets", multiple=True, metavar="KEY=VALUE", help="override a scene value (repeatable)")
-    def figures(scene_name, out, periods, device, sets):
-        """Write the paper's Figs 5-8 (thorax position, internal torques, lift of one wing, reaction torques) as PNG."""
+    @click.option(
+        "--format", "fmt", default="png", show_default=True, type=click.Choice(["png", "pdf", "svg"]), help="file type"
+    )
+    def figures(scene_name, out, periods, device, sets, fmt):
+        """Write the paper's Figs 5-8 (thorax position and attitude, internal torques and their space-time map, lift
+        of one wing with its mean and the weight share, reaction torques) as PNG (150 dpi), PDF or SVG."""
         from .figures import make_figures
 
-        for name, path in make_figures(_scene(scene_name, sets), out, periods=periods, device=device).items():
+        sc = _scene(scene_name, sets)
+        for name, path in make_figures(sc, out, periods=periods, device=device, fmt=fmt).items():
             click.echo(f"{name}: {path}")
 
 
@@ -499,13 +507,19 @@ if click is not None:
         help="what to plot (a metric of the store, or the status)",
     )
     @click.option("--x", "x", default=None, help="parameter on the x axis (default: the first)")
-    @click.option("--y", "y", default=None, help="parameter on the y axis (default: the second, if any)")
-    @click.option("--out", "out", default="scan.png", show_default=True, help="PNG to write")
-    def scan_plot(store, metric, x, y, out):
-        """Plot a metric of a scan store over one or two parameters (PNG)."""
+    @click.option(
+        "--y", "y", default=None, help='parameter on the y axis (default: the second, if any; "" for a line over x)'
+    )
+    @click.option(
+        "--z", "z", default=None, help="parameter of the small multiples, one panel per value (default: the third)"
+    )
+    @click.option("--out", "out", default="scan.png", show_default=True, help="PNG, PDF or SVG to write")
+    def scan_plot(store, metric, x, y, z, out):
+        """Plot a metric of a scan store over one, two or three parameters (small multiples for the third); designs
+        that are not ok are marked with x."""
         from .scan import plot_scan
 
-        click.echo(f"wrote {plot_scan(store, metric, out, x=x, y=y)}")
+        click.echo(f"wrote {plot_scan(store, metric, out, x=x, y=y, z=z)}")
 
     @cli.command("scan-export")
     @click.argument("store", type=click.Path(exists=True, file_okay=False))

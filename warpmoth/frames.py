@@ -23,6 +23,16 @@ def euler_zyx_to_quat(roll: float, pitch: float, yaw: float) -> np.ndarray:
     )
 
 
+def quat_to_euler_zyx(q: np.ndarray) -> np.ndarray:
+    """(roll, pitch, yaw) [..., 3] in rad of unit quaternions (w, x, y, z) [..., 4], R = Rz(yaw) Ry(pitch) Rx(roll)
+    (the inverse of :func:`euler_zyx_to_quat`; pitch in [-pi/2, pi/2])."""
+    w, x, y, z = np.moveaxis(np.asarray(q, dtype=np.float64), -1, 0)
+    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
+    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return np.stack([roll, pitch, yaw], -1)
+
+
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrices [..., 3, 3] of unit quaternions (w, x, y, z) [..., 4]."""
     w, x, y, z = np.moveaxis(q, -1, 0)

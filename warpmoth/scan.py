@@ -985,47 +985,124 @@ def _bar(progress, total, initial):
     return update
 
 
-def plot_scan(store, metric: str, out, x: str | None = None, y: str | None = None):
-    """Heatmap (two parameters on a grid), line (one) or scatter plot of ``metric`` over the scan's parameters (PNG)."""
+def _axis_label(key: str) -> str:
+    """``key (unit)`` from the scene schema (no unit for pure numbers)."""
+    from .result import param_units
+
+    u = param_units(key)
+    return f"{key} ({u})" if u and u != "1" else key
+
+
+def scan_figure(store, metric: str, x: str | None = None, y: str | None = None, z: str | None = None):
+    """The matplotlib Figure of :func:`plot_scan`: ``metric`` over ``x`` (line), ``x`` and ``y`` (heatmap on a grid,
+    else scatter) and small multiples over ``z`` (one panel per value of a grid, per quantile bin otherwise).  The
+    defaults take the parameters in the spec's order (``y=""``: a line over ``x`` only).  Axis labels carry the
+    schema's units; a signed metric gets a diverging map centred on zero; designs that are not ok (diverged or
+    refused: status != 0) are marked with black x markers (listed in the legend)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.colors import Normalize
 
     ds = ScanStore(store).open()
     if metric not in ds:
         raise SceneError(f"metric '{metric}': not in the store (has: {scan_metrics(ds)})")
     params = scan_parameters(ds)
     x = x or params[0]
-    y = y if y is not None else (params[1] if len(params) > 1 else None)
-    for k in (x, y):
+    rest = [p for p in params if p != x]
+    y = None if y == "" else (y if y is not None else (rest[0] if rest else None))  # "": a line plot over x
+    rest = [p for p in rest if p != y]
+    z = z if z is not None else (rest[0] if rest and y is not None else None)
+    for k in (x, y, z):
         if k is not None and k not in params:
             raise SceneError(f"parameter '{k}': not a parameter of the scan (has: {params})")
-    spec = json.loads(ds.attrs["spec"])
-    v = np.where(ds["status"].values == 0, ds[metric].values, np.nan)
+    if len({k for k in (x, y, z) if k is not None}) != sum(k is not None for k in (x, y, z)):
+        raise SceneError(f"x = {x}, y = {y}, z = {z}: give different parameters")
+    status = ds["status"].values
+    bad = status != 0
+    v = np.where(bad, np.nan, ds[metric].values.astype(float))
     units = ds[metric].attrs.get("units")
     label = f"{metric} ({units})" if units and units != "1" else metric
-    fig, ax = plt.subplots(figsize=(6.4, 4.8))
-    if y is None:
-        order = np.argsort(ds[x].values)
-        ax.plot(ds[x].values[order], v[order], "o-")
-        ax.set_ylabel(label)
-    elif spec["sampling"] == "grid" and len(params) == 2:
-        xs, ys = np.unique(ds[x].values), np.unique(ds[y].values)
-        Z = np.full((len(ys), len(xs)), np.nan)
-        Z[np.searchsorted(ys, ds[y].values), np.searchsorted(xs, ds[x].values)] = v
-        im = ax.pcolormesh(xs, ys, Z, shading="nearest", cmap="viridis")
-        fig.colorbar(im, ax=ax, label=label)
-        ax.set_ylabel(y)
+    X = ds[x].values
+    finite = v[np.isfinite(v)]
+    lo, hi = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
+    signed = lo < 0 < hi
+    if signed:
+        m = max(-lo, hi)
+        norm, cmap = Normalize(-m, m), "coolwarm"
     else:
-        sc = ax.scatter(ds[x].values, ds[y].values, c=v, cmap="viridis")
-        fig.colorbar(sc, ax=ax, label=label)
-        ax.set_ylabel(y)
-    ax.set_xlabel(x)
-    ax.set_title(f"{metric} ({int((ds['status'].values != 0).sum())} designs not ok)")
-    fig.tight_layout()
+        norm, cmap = Normalize(lo, hi if hi > lo else lo + 1.0), "viridis"
+    bad_kw = dict(marker="x", color="k", s=28, linewidths=1.2, zorder=5)
+    bad_label = f"not ok: diverged / refused ({int(bad.sum())})"
+    if y is None:
+        fig, ax = plt.subplots(figsize=(6.4, 4.4), layout="constrained")
+        order = np.argsort(X)
+        ax.plot(X[order], v[order], "o-", label=metric)
+        if bad.any():
+            ax.scatter(X[bad], np.zeros(int(bad.sum())), transform=ax.get_xaxis_transform(), clip_on=False,
+                       label=bad_label, **bad_kw)  # fmt: skip
+        ax.axhline(0.0, color="0.5", lw=0.8) if signed else None
+        ax.set_xlabel(_axis_label(x)), ax.set_ylabel(label), ax.grid(alpha=0.3)
+        ax.legend(loc="lower left", bbox_to_anchor=(0, 1.01), ncol=2, fontsize=8, frameon=False)
+        fig.suptitle(metric)
+        return fig
+    if z is None:
+        panels = [("", np.ones(len(X), dtype=bool))]
+    else:
+        Z = ds[z].values
+        uz = np.unique(Z)
+        if json.loads(ds.attrs["spec"])["sampling"] == "grid":
+            pick = uz if len(uz) <= 12 else uz[np.round(np.linspace(0, len(uz) - 1, 12)).astype(int)]
+            panels = [(f"{z} = {val:.4g}", Z == val) for val in pick]
+        else:
+            edges = np.quantile(Z, np.linspace(0, 1, 5))
+            panels = [
+                (f"{z} in [{a:.3g}, {b:.3g}]", (Z >= a) & ((Z < b) | (k == 3)))
+                for k, (a, b) in enumerate(zip(edges[:-1], edges[1:]))
+            ]
+    n = len(panels)
+    ncols = min(n, 4)
+    nrows = int(np.ceil(n / ncols))
+    fig, axes = plt.subplots(nrows, ncols, figsize=(1.0 + 3.6 * ncols, 0.8 + 3.2 * nrows), squeeze=False,
+                             sharex=True, sharey=True, layout="constrained")  # fmt: skip
+    Y = ds[y].values
+    im, labelled = None, False
+    for ax, (title, sel) in zip(axes.flat, panels):
+        xs, ys = np.unique(X[sel]), np.unique(Y[sel])
+        if sel.sum() == len(xs) * len(ys) and len(xs) > 1 and len(ys) > 1:  # a full grid in this panel
+            G = np.full((len(ys), len(xs)), np.nan)
+            G[np.searchsorted(ys, Y[sel]), np.searchsorted(xs, X[sel])] = v[sel]
+            im = ax.pcolormesh(xs, ys, G, shading="nearest", cmap=cmap, norm=norm)
+        else:
+            im = ax.scatter(X[sel], Y[sel], c=v[sel], cmap=cmap, norm=norm, s=24)
+        b = sel & bad
+        if b.any():
+            ax.scatter(X[b], Y[b], label=bad_label if not labelled else None, **bad_kw)
+            labelled = True
+        ax.set_title(title, fontsize=9)
+    for ax in axes.flat[n:]:
+        ax.set_visible(False)
+    for ax in axes[-1]:
+        ax.set_xlabel(_axis_label(x))
+    for ax in axes[:, 0]:
+        ax.set_ylabel(_axis_label(y))
+    fig.colorbar(im, ax=axes, label=label + (" (0 at the centre)" if signed else ""))
+    if bad.any():
+        fig.legend(loc="outside lower center", fontsize=8, frameon=False)
+    fig.suptitle(metric)
+    return fig
+
+
+def plot_scan(store, metric: str, out, x: str | None = None, y: str | None = None, z: str | None = None):
+    """Write :func:`scan_figure` to ``out`` (PNG, PDF or SVG by extension; 150 dpi)."""
+    fig = scan_figure(store, metric, x=x, y=y, z=z)
+    import matplotlib.pyplot as plt
+
     from ._io import atomic_write
 
-    atomic_write(out, lambda f: fig.savefig(f, dpi=110, format=Path(out).suffix[1:].lower() or "png"))
-    plt.close(fig)
+    try:
+        atomic_write(out, lambda f: fig.savefig(f, dpi=150, format=Path(out).suffix[1:].lower() or "png"))
+    finally:
+        plt.close(fig)
     return Path(out)

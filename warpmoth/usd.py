@@ -226,13 +226,16 @@ def validate_stage(path) -> list[str]:
     ]
 
 
-def preview(path, frame: float, out, elev: float = 25.0, azim: float = -60.0) -> Path:
-    """Render the stage's meshes at time code ``frame`` with matplotlib (read from the stage, not the simulation)."""
+def preview_figure(path, frame: float, elev: float = 25.0, azim: float = -60.0):
+    """The matplotlib Figure of :func:`preview`: the stage's meshes (their display colours), BasisCurves (leading
+    edges, black; reaction arrows, green, with a head) at time code ``frame``, and the colour bar of the wing colours
+    (``customLayerData``'s range and quantity)."""
     import matplotlib
     from pxr import Usd, UsdGeom
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.colors import Normalize
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
     stage = Usd.Stage.Open(str(path))
@@ -245,16 +248,25 @@ def preview(path, frame: float, out, elev: float = 25.0, azim: float = -60.0) ->
             f"[{stage.GetStartTimeCode()}, {stage.GetEndTimeCode()}]"
         )
     cache = UsdGeom.XformCache(tc)
-    fig = plt.figure(figsize=(7, 6), dpi=120)
+    fig = plt.figure(figsize=(7.5, 6), dpi=120)
     ax = fig.add_subplot(projection="3d")
     allp = []
     for prim in stage.Traverse():
-        if not prim.IsA(UsdGeom.Mesh):
+        if not (prim.IsA(UsdGeom.Mesh) or prim.IsA(UsdGeom.BasisCurves)):
             continue
-        mesh = UsdGeom.Mesh(prim)
-        pts = np.array(mesh.GetPointsAttr().Get(tc), dtype=float)
+        geom = UsdGeom.PointBased(prim)
+        pts = np.array(geom.GetPointsAttr().Get(tc), dtype=float)
         M = np.array(cache.GetLocalToWorldTransform(prim), dtype=float)  # row-vector convention
         pts = pts @ M[:3, :3] + M[3, :3]
+        allp.append(pts)
+        if prim.IsA(UsdGeom.BasisCurves):
+            reaction = "Reaction" in prim.GetName()
+            ax.plot(*pts.T, color="tab:green" if reaction else "k", lw=2.0 if reaction else 1.5, gid=prim.GetName())
+            if reaction and len(pts) == 2 and np.linalg.norm(pts[1] - pts[0]) > 0:
+                d = pts[1] - pts[0]
+                ax.quiver(*pts[0], *d, color="tab:green", arrow_length_ratio=0.25, lw=2.0)
+            continue
+        mesh = UsdGeom.Mesh(prim)
         counts = np.array(mesh.GetFaceVertexCountsAttr().Get())
         idx = np.array(mesh.GetFaceVertexIndicesAttr().Get())
         cols = mesh.GetDisplayColorPrimvar().Get(tc) if mesh.GetDisplayColorPrimvar().HasValue() else None
@@ -270,15 +282,31 @@ def preview(path, frame: float, out, elev: float = 25.0, azim: float = -60.0) ->
             faces, facecolors=fc if fc else (0.6, 0.6, 0.8), edgecolors=(0, 0, 0, 0.25), linewidths=0.3
         )
         ax.add_collection3d(pc)
-        allp.append(pts)
     allp = np.concatenate(allp)
     c, r = allp.mean(0), (allp.max(0) - allp.min(0)).max() / 2
     ax.set_xlim(c[0] - r, c[0] + r), ax.set_ylim(c[1] - r, c[1] + r), ax.set_zlim(c[2] - r, c[2] + r)
     ax.set_xlabel("x (m)"), ax.set_ylabel("y (m)"), ax.set_zlabel("z (m)")
     ax.view_init(elev=elev, azim=azim)
-    t = frame / stage.GetTimeCodesPerSecond()
+    data = stage.GetRootLayer().customLayerData
+    rng = data.get("warpmoth:colorRange")
+    if rng is not None:
+        s = max(abs(float(rng[0])), abs(float(rng[1])), 1e-30)
+        sm = plt.cm.ScalarMappable(norm=Normalize(-s * 1e3, s * 1e3), cmap=COLORMAP)
+        q = str(data.get("warpmoth:colorQuantity", "wing colour")).split(" (")[0]
+        fig.colorbar(sm, ax=ax, shrink=0.6, pad=0.1, label=f"{q} (mN m)")
+    t = frame / stage.GetTimeCodesPerSecond() / float(data.get("warpmoth:slowMotion", 1.0))
     ax.set_title(f"{Path(path).name}  frame {frame:g}  (t = {t * 1e3:.2f} ms)")
+    return fig
+
+
+def preview(path, frame: float, out, elev: float = 25.0, azim: float = -60.0) -> Path:
+    """Render the stage at time code ``frame`` with matplotlib (read from the stage, not the simulation): PNG."""
+    import matplotlib.pyplot as plt
+
+    fig = preview_figure(path, frame, elev=elev, azim=azim)
     out = Path(out)
-    fig.savefig(out, bbox_inches="tight")
-    plt.close(fig)
+    try:
+        fig.savefig(out, bbox_inches="tight")
+    finally:
+        plt.close(fig)
     return out
