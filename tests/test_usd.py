@@ -27,14 +27,20 @@ def stage_and_result(tmp_path_factory, hawkmoth):
 def test_stage_metadata_and_time_range(stage_and_result):
     stage, res, path, sc = stage_and_result
     assert UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.z and UsdGeom.GetStageMetersPerUnit(stage) == 1.0
-    fps = stage.GetTimeCodesPerSecond()
-    np.testing.assert_allclose(fps, 1.0 / (8 * sim_dt(sc)))
-    np.testing.assert_allclose(stage.GetStartTimeCode(), 0.0)
-    np.testing.assert_allclose(stage.GetEndTimeCode(), res.time[-1, 1] * fps)
-    assert [p.GetName() for p in stage.GetPrimAtPath("/World").GetChildren()] == ["Moth_1", "Moth_3"]
+    # integer time codes = frames; playback 50x slower than the simulation (default slowmo)
+    data = stage.GetRootLayer().customLayerData
+    assert data["warpmoth:slowMotion"] == 50.0
+    np.testing.assert_allclose(data["warpmoth:simulatedFramesPerSecond"], 1.0 / (8 * sim_dt(sc)))
+    np.testing.assert_allclose(stage.GetTimeCodesPerSecond(), 1.0 / (8 * sim_dt(sc)) / 50.0)
+    assert stage.GetStartTimeCode() == 0.0 and stage.GetEndTimeCode() == res.time.shape[0] - 1
+    assert [p.GetName() for p in stage.GetPrimAtPath("/World").GetChildren()] == ["Looks", "Moth_1", "Moth_3"]
     th = UsdGeom.Xformable(stage.GetPrimAtPath("/World/Moth_3/Thorax"))
     op = th.GetOrderedXformOps()[0]
-    assert len(op.GetTimeSamples()) == res.time.shape[0]
+    assert op.GetTimeSamples() == [float(k) for k in range(res.time.shape[0])]
+    wing = UsdGeom.Mesh(stage.GetPrimAtPath("/World/Moth_3/LeftWing"))
+    assert all(c == int(c) for c in wing.GetPointsAttr().GetTimeSamples())
+    times = stage.GetPrimAtPath("/World/Moth_3").GetCustomDataByKey("warpmoth:times")
+    np.testing.assert_array_equal(np.array(times), res.time[:, 3])
 
 
 def sim_dt(sc):
@@ -43,13 +49,12 @@ def sim_dt(sc):
 
 def test_geometry_equals_simulation(stage_and_result):
     stage, res, path, sc = stage_and_result
-    fps = stage.GetTimeCodesPerSecond()
     N, M = sc["numerics.nodes"], 4
     for k, b in enumerate((1, 3)):
         th = UsdGeom.Xformable(stage.GetPrimAtPath(f"/World/Moth_{b}/Thorax"))
         translate = th.GetOrderedXformOps()[0]
         for t in (0, 7, res.time.shape[0] - 1):
-            code = res.time[t, b] * fps
+            code = float(t)
             np.testing.assert_allclose(np.array(translate.Get(code)), res.position[t, b], atol=1e-15)
             for w, name in enumerate(("RightWing", "LeftWing")):
                 mesh = UsdGeom.Mesh(stage.GetPrimAtPath(f"/World/Moth_{b}/{name}"))
@@ -78,7 +83,7 @@ def test_geometry_equals_simulation(stage_and_result):
 
 def test_validators_pass_and_preview(stage_and_result, tmp_path):
     stage, res, path, sc = stage_and_result
-    assert validate_stage(path) == []
+    assert validate_stage(path) == [] and validate_stage(path, warnings=True) == []
     png = preview(path, frame=3.0, out=tmp_path / "p.png")
     assert png.stat().st_size > 10_000
     with pytest.raises(warpmoth.SceneError, match="frame = 1000000000.0: must be within"):
@@ -108,8 +113,51 @@ def test_cli_usd_and_errors(tmp_path, hawkmoth):
         ]
     ) in (None, 0)
     st = Usd.Stage.Open(str(usd))
-    assert st.GetTimeCodesPerSecond() == 1000.0 and st.GetPrimAtPath("/World/Moth_2")
+    assert st.GetTimeCodesPerSecond() == 1000.0 / 50 and st.GetPrimAtPath("/World/Moth_2")
+    assert st.GetRootLayer().customLayerData["warpmoth:simulatedFramesPerSecond"] == 1000.0
     assert main(["run", "--batch", "2", "--usd", str(tmp_path / "b.usda"), "--usd-instances", "0,5", "--quiet"]) == 2
     res = warpmoth.Simulator(hawkmoth).run(periods=0.1)
     with pytest.raises(warpmoth.SceneError, match="record_nodes"):
         export_usd(res, tmp_path / "c.usda")
+
+
+def test_meshes_normals_materials_and_hierarchy(stage_and_result):
+    from pxr import Gf, UsdShade
+
+    stage, res, path, sc = stage_and_result
+    for b in (1, 3):
+        for name in ("RightWing", "LeftWing", "Thorax/Body"):
+            prim = stage.GetPrimAtPath(f"/World/Moth_{b}/{name}")
+            mesh = UsdGeom.Mesh(prim)
+            assert mesh.GetSubdivisionSchemeAttr().Get() == UsdGeom.Tokens.none
+            assert mesh.GetNormalsInterpolation() == UsdGeom.Tokens.vertex
+            code = 5.0 if "Wing" in name else Usd.TimeCode.Default()
+            pts = np.array(mesh.GetPointsAttr().Get(code))
+            nrm = np.array(mesh.GetNormalsAttr().Get(code))
+            assert nrm.shape == pts.shape
+            np.testing.assert_allclose(np.linalg.norm(nrm, axis=1), 1.0, atol=1e-6)
+            # each normal agrees with the right-handed normal of the first face using the vertex
+            idx = np.array(mesh.GetFaceVertexIndicesAttr().Get())
+            cnt = np.array(mesh.GetFaceVertexCountsAttr().Get())
+            f0 = idx[: cnt[0]]
+            fn = np.cross(pts[f0[1]] - pts[f0[0]], pts[f0[2]] - pts[f0[0]])
+            assert fn @ nrm[f0[0]] > 0.2 * np.linalg.norm(fn)  # same side (a coarse cap triangle at the pole)
+            mat, _ = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()
+            assert mat.GetPath().name == ("Wing" if "Wing" in name else "Body")
+        for name, look in (("RightLeadingEdge", "LeadingEdge"), ("LeftReaction", "Reaction")):
+            mat, _ = UsdShade.MaterialBindingAPI(stage.GetPrimAtPath(f"/World/Moth_{b}/{name}")).ComputeBoundMaterial()
+            assert mat.GetPath().name == look
+    shader = UsdShade.Shader(stage.GetPrimAtPath("/World/Looks/Wing/Surface"))
+    assert shader.GetIdAttr().Get() == "UsdPreviewSurface"
+    src = shader.GetInput("diffuseColor").GetConnectedSources()[0][0].source
+    assert UsdShade.Shader(src.GetPrim()).GetIdAttr().Get() == "UsdPrimvarReader_float3"
+    # moving a moth prim carries its wings (and thorax) with it
+    moth = UsdGeom.Xformable(stage.GetPrimAtPath("/World/Moth_3"))
+    wing = stage.GetPrimAtPath("/World/Moth_3/RightWing")
+    before = np.array(UsdGeom.XformCache(2.0).GetLocalToWorldTransform(wing))[3, :3]
+    op = moth.GetOrderedXformOps()[0]
+    old = op.Get()
+    op.Set(old + Gf.Vec3d(0.5, -0.25, 1.0))
+    after = np.array(UsdGeom.XformCache(2.0).GetLocalToWorldTransform(wing))[3, :3]
+    op.Set(old)
+    np.testing.assert_allclose(after - before, [0.5, -0.25, 1.0], atol=1e-12)

@@ -198,9 +198,11 @@ def tracks_from_stage(path, field, fps, slowmo, instances=None, start=None, end=
         th = UsdGeom.Xformable(m.GetChild("Thorax"))
         ops = th.GetOrderedXformOps()
         codes = np.array(ops[0].GetTimeSamples(), dtype=float)
-        times = codes / tps
-        if data.get("warpmoth:slowMotion"):  # time codes of a slowed-down stage: back to simulated seconds
-            times = times / float(data["warpmoth:slowMotion"])
+        recorded = m.GetCustomDataByKey("warpmoth:times")  # simulated time of every frame (warpmoth stages)
+        if recorded is not None and len(recorded) == len(codes):
+            times = np.asarray(recorded, dtype=float)
+        else:  # time codes of a (slowed-down) stage: back to simulated seconds
+            times = codes / tps / float(data.get("warpmoth:slowMotion", 1.0))
         idx = _frame_indices(times, fps, slowmo, start, end)
         wings = [UsdGeom.Mesh(m.GetChild(n)) for n in WING_NAMES]
         curves = [UsdGeom.BasisCurves(m.GetChild(n)) for n in EDGE_NAMES]

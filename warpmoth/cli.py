@@ -93,7 +93,12 @@ if click is not None:
         show_default=True,
         help="instances in the stage / video (node data saved): a count K (the first K) or a comma list of indices",
     )
-    @click.option("--fps", default=0.0, show_default=True, help="USD frame rate (0: one frame per recorded step)")
+    @click.option(
+        "--fps",
+        default=0.0,
+        show_default=True,
+        help="USD frames per simulated second (0: one frame per recorded step)",
+    )
     @click.option(
         "--video",
         "video",
@@ -116,7 +121,12 @@ if click is not None:
         type=click.Choice(["side", "front", "top", "follow"]),
         help="camera of --video",
     )
-    @click.option("--slowmo", default=50.0, show_default=True, help="slow-motion factor of --video")
+    @click.option(
+        "--slowmo",
+        default=50.0,
+        show_default=True,
+        help="slow-motion factor of --video and of the --usd stage's playback (timeCodesPerSecond = fps / slowmo)",
+    )
     @click.option(
         "--tethered/--no-tethered",
         default=True,
@@ -172,12 +182,12 @@ if click is not None:
             raise SceneError(f"--out '{outdir}': exists and is not a folder")
         sim = Simulator(sc, batch=batch, device=device, params=params)
         nodes = None
+        if not (slowmo > 0 and slowmo != float("inf")):
+            raise SceneError(f"--slowmo = {slowmo}: must be a number > 0")
         if video:
             from .animate import check_video_path
 
             check_video_path(video, "--video", made=outdir)
-            if not (slowmo > 0 and slowmo != float("inf")):
-                raise SceneError(f"--slowmo = {slowmo}: must be a number > 0")
             nodes = _instances(usd_instances, batch)
         if usd:
             _check_usd_path(Path(usd))
@@ -211,7 +221,7 @@ if click is not None:
             f"({res.time.shape[0]} records x {batch} instances, {res.wall_time:.2f} s)"
         )
         if usd:
-            _export_usd_atomic(res, Path(usd), fps or None)
+            _export_usd_atomic(res, Path(usd), fps or None, slowmo)
             click.echo(f"wrote {usd} ({len(nodes)} instances, {res.time.shape[0]} frames)")
         if video:
             from .animate import animate
@@ -260,7 +270,7 @@ def _check_usd_path(path: Path):
     _pxr()  # usd-core installed (a named error otherwise)
 
 
-def _export_usd_atomic(res, path: Path, fps):
+def _export_usd_atomic(res, path: Path, fps, slowmo: float = 50.0):
     """export_usd into a private temporary folder beside ``path``, then rename the stage into place."""
     import shutil
     import tempfile
@@ -271,7 +281,7 @@ def _export_usd_atomic(res, path: Path, fps):
     tmpdir = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent if str(path.parent) else "."))
     try:
         tmp = tmpdir / path.name
-        export_usd(res, tmp, fps=fps)
+        export_usd(res, tmp, fps=fps, slowmo=slowmo)
         with open(tmp, "rb+") as f:
             os.fsync(f.fileno())
         check_not_symlink(path, "USD stage")

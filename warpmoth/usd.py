@@ -83,6 +83,55 @@ def _colormap(v, lo, hi):
     return np.asarray(matplotlib.colormaps[COLORMAP](x))[..., :3]
 
 
+def wing_normals(surf: np.ndarray) -> np.ndarray:
+    """[..., N, M, 3] unit vertex normals of membrane grids (span x chord tangents: the quads' right-handed side)."""
+    ds = np.gradient(surf, axis=-3)
+    dc = np.gradient(surf, axis=-2)
+    n = np.cross(ds, dc)
+    return n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-300)
+
+
+def _materials(stage, Sdf, Gf):
+    """One UsdPreviewSurface material per part under /World/Looks; the wing's diffuse colour reads displayColor."""
+    from pxr import UsdShade
+
+    looks = "/World/Looks"
+    from pxr import UsdGeom
+
+    UsdGeom.Scope.Define(stage, looks)
+    mats = {}
+    for name, color, opacity, from_primvar in (
+        ("Wing", (0.7, 0.7, 0.75), 0.85, True),
+        ("Body", (0.45, 0.33, 0.2), 1.0, False),
+        ("LeadingEdge", (0.08, 0.08, 0.08), 1.0, False),
+        ("Reaction", (0.1, 0.6, 0.1), 1.0, False),
+    ):
+        mat = UsdShade.Material.Define(stage, f"{looks}/{name}")
+        sh = UsdShade.Shader.Define(stage, f"{looks}/{name}/Surface")
+        sh.CreateIdAttr("UsdPreviewSurface")
+        sh.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(0.6)
+        sh.CreateInput("opacity", Sdf.ValueTypeNames.Float).Set(float(opacity))
+        diffuse = sh.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f)
+        if from_primvar:
+            rd = UsdShade.Shader.Define(stage, f"{looks}/{name}/DisplayColor")
+            rd.CreateIdAttr("UsdPrimvarReader_float3")
+            rd.CreateInput("varname", Sdf.ValueTypeNames.String).Set("displayColor")
+            rd.CreateInput("fallback", Sdf.ValueTypeNames.Float3).Set(Gf.Vec3f(*color))
+            diffuse.ConnectToSource(rd.ConnectableAPI(), "result", UsdShade.AttributeType.Output,
+                                    Sdf.ValueTypeNames.Float3)  # fmt: skip
+        else:
+            diffuse.Set(Gf.Vec3f(*color))
+        mat.CreateSurfaceOutput().ConnectToSource(sh.ConnectableAPI(), "surface")
+        mats[name] = mat
+    return mats
+
+
+def _bind(prim, mat):
+    from pxr import UsdShade
+
+    UsdShade.MaterialBindingAPI.Apply(prim).Bind(mat)
+
+
 def export_usd(
     result,
     path,
@@ -90,8 +139,14 @@ def export_usd(
     chord_points: int = 5,
     spacing: float | None = None,
     color_by: str | None = "torsion_torque",
+    slowmo: float = 50.0,
 ) -> Path:
-    """Write ``result`` (a Result recorded with ``record_nodes``) as a USD stage (.usd, .usda or .usdc)."""
+    """Write ``result`` (a Result recorded with ``record_nodes``) as a USD stage (.usd, .usda or .usdc).
+
+    Time code k (an integer) is frame k; ``fps`` = frames per simulated second (default: the record rate; a lower one
+    keeps every n-th record), and the stage plays ``slowmo`` times slower than simulated time: timeCodesPerSecond =
+    fps / slowmo (customLayerData ``warpmoth:slowMotion``, ``warpmoth:simulatedFramesPerSecond``; each moth prim's
+    customData ``warpmoth:times`` lists the simulated time of every frame, s)."""
     Gf, Sdf, Usd, UsdGeom, Vt = _pxr()
     if result.node_R is None:
         raise SceneError("export_usd: the result has no node data: run with record_nodes=[...] (CLI: --usd)")
@@ -102,13 +157,22 @@ def export_usd(
         raise SceneError(f"chord_points = {chord_points!r}: must be an integer >= 2")
     if color_by not in (None, "torsion_torque"):
         raise SceneError(f"color_by = {color_by!r}: must be None or 'torsion_torque'")
+    if not (isinstance(slowmo, (int, float)) and np.isfinite(slowmo) and slowmo > 0):
+        raise SceneError(f"slowmo = {slowmo!r}: must be a number > 0")
     inst = result.node_instances
-    T, K, _, N = result.node_p.shape[:4]
-    times = result.time[:, inst]  # [T, K]
+    T_all = result.node_p.shape[0]
+    t_all = result.time[:, inst]  # [T, K]
+    rate = float(f"{1.0 / float(np.median(np.diff(t_all[:, 0]))):.9g}") if T_all > 1 else 24.0  # no float noise
     if fps is None:
-        fps = 1.0 / float(np.median(np.diff(times[:, 0]))) if T > 1 else 24.0
+        fps = rate
     if not (np.isfinite(fps) and fps > 0):
         raise SceneError(f"fps = {fps!r}: must be a number > 0")
+    stride = max(1, int(round(rate / fps)))
+    rec = np.arange(0, T_all, stride)
+    if abs(rate / stride - fps) > 1e-6 * fps:  # the rate of the records kept (the one asked for, up to rounding)
+        fps = rate / stride
+    T, K, _, N = len(rec), *result.node_p.shape[1:4]
+    times = t_all[rec]  # [T, K]
     sc = result.scene
     span = float(sc["wing.span"])
     spacing = 3.0 * span if spacing is None else float(spacing)
@@ -116,19 +180,24 @@ def export_usd(
     stage = Usd.Stage.CreateNew(str(path))
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
     UsdGeom.SetStageMetersPerUnit(stage, 1.0)
-    stage.SetTimeCodesPerSecond(fps)
-    stage.SetFramesPerSecond(fps)
-    codes = times * fps
-    stage.SetStartTimeCode(float(codes.min()))
-    stage.SetEndTimeCode(float(codes.max()))
+    tps = fps / float(slowmo)
+    stage.SetTimeCodesPerSecond(tps)
+    stage.SetFramesPerSecond(tps)
+    stage.SetStartTimeCode(0.0)
+    stage.SetEndTimeCode(float(T - 1))
     world = UsdGeom.Xform.Define(stage, "/World")
     stage.SetDefaultPrim(world.GetPrim())
-    lam_s = result.node_lambda[..., 3]  # torsion torque [T, K, 2, N]
+    Usd.ModelAPI(world.GetPrim()).SetKind("assembly")
+    mats = _materials(stage, Sdf, Gf)
+    lam_s = result.node_lambda[rec][..., 3]  # torsion torque [T, K, 2, N]
     lo, hi = float(lam_s.min()), float(lam_s.max())
     layer_data = {
         "warpmoth:scene": sc.name,
         "warpmoth:instances": Vt.IntArray([int(i) for i in inst]),
         "warpmoth:fps": float(fps),
+        "warpmoth:simulatedFramesPerSecond": float(fps),
+        "warpmoth:slowMotion": float(slowmo),
+        "warpmoth:timeCodes": "time code k = frame k, at the simulated time warpmoth:times[k] of each moth prim",
     }
     if color_by:
         layer_data.update(
@@ -137,8 +206,8 @@ def export_usd(
                 "warpmoth:colorRange": Vt.DoubleArray([lo, hi]),
             }
         )
-    stage.GetRootLayer().customLayerData = layer_data
-    f_world = np.einsum("tkwij,tkwj->tkwi", result.node_R[:, :, :, 0], result.node_lambda[:, :, :, 0, :3])  # F_j force
+    R_all, p_all, l_all = result.node_R[rec], result.node_p[rec], result.node_lambda[rec]
+    f_world = np.einsum("tkwij,tkwj->tkwi", R_all[:, :, :, 0], l_all[:, :, :, 0, :3])  # F_j force
     fmax = float(np.linalg.norm(f_world, axis=-1).max())
     rscale = span / fmax if fmax > 0 else 0.0
     layer_data["warpmoth:reactionScale_m_per_N"] = rscale
@@ -146,36 +215,48 @@ def export_usd(
     counts, indices = _grid_topology(N, chord_points)
     semi = np.array(sc["thorax.semi_axes"], dtype=float)
     bpts, bcounts, bidx = _ellipsoid(semi)
+    bnrm = bpts / semi**2
+    bnrm /= np.linalg.norm(bnrm, axis=-1, keepdims=True)
     for k, b in enumerate(inst):
         root = f"/World/Moth_{int(b)}"
         mx = UsdGeom.Xform.Define(stage, root)
         mx.AddTranslateOp().Set(Gf.Vec3d(spacing * (k % cols), spacing * (k // cols), 0.0))
+        Usd.ModelAPI(mx.GetPrim()).SetKind("component")
+        mx.GetPrim().SetCustomDataByKey("warpmoth:times", Vt.DoubleArray([float(x) for x in times[:, k]]))
         th = UsdGeom.Xform.Define(stage, root + "/Thorax")
         top = th.AddTranslateOp(precision=UsdGeom.XformOp.PrecisionDouble)
         oop = th.AddOrientOp(precision=UsdGeom.XformOp.PrecisionDouble)
         for t in range(T):
-            c = Usd.TimeCode(float(codes[t, k]))
-            top.Set(Gf.Vec3d(*map(float, result.position[t, b])), c)
-            q = result.quaternion[t, b]
+            c = Usd.TimeCode(float(t))
+            top.Set(Gf.Vec3d(*map(float, result.position[rec[t], b])), c)
+            q = result.quaternion[rec[t], b]
             oop.Set(Gf.Quatd(float(q[0]), Gf.Vec3d(float(q[1]), float(q[2]), float(q[3]))), c)
         body = UsdGeom.Mesh.Define(stage, root + "/Thorax/Body")
+        body.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
         body.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(bpts.astype(np.float32)))
+        body.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(bnrm.astype(np.float32)))
+        body.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
         body.CreateFaceVertexCountsAttr(Vt.IntArray(bcounts.tolist()))
         body.CreateFaceVertexIndicesAttr(Vt.IntArray(bidx.tolist()))
         body.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*(-semi)), Gf.Vec3f(*semi)]))
         body.CreateDisplayColorPrimvar(UsdGeom.Tokens.constant).Set(Vt.Vec3fArray([Gf.Vec3f(0.45, 0.33, 0.2)]))
+        _bind(body.GetPrim(), mats["Body"])
         for w in (0, 1):
             mesh = UsdGeom.Mesh.Define(stage, f"{root}/{WING_NAMES[w]}")
+            mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
             mesh.CreateFaceVertexCountsAttr(Vt.IntArray(counts.tolist()))
             mesh.CreateFaceVertexIndicesAttr(Vt.IntArray(indices.tolist()))
             mesh.CreateDoubleSidedAttr(True)
-            pts_attr, ext_attr = mesh.CreatePointsAttr(), mesh.CreateExtentAttr()
+            pts_attr, ext_attr, nrm_attr = mesh.CreatePointsAttr(), mesh.CreateExtentAttr(), mesh.CreateNormalsAttr()
+            mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
             col = mesh.CreateDisplayColorPrimvar(UsdGeom.Tokens.vertex) if color_by else None
+            _bind(mesh.GetPrim(), mats["Wing"])
             curve = UsdGeom.BasisCurves.Define(stage, f"{root}/{EDGE_NAMES[w]}")
             curve.CreateTypeAttr(UsdGeom.Tokens.linear)
             curve.CreateCurveVertexCountsAttr(Vt.IntArray([N]))
             curve.CreateWidthsAttr(Vt.FloatArray([float(2 * max(result.leading_edge_radius[k], 1e-4))]))
             curve.SetWidthsInterpolation(UsdGeom.Tokens.constant)
+            _bind(curve.GetPrim(), mats["LeadingEdge"])
             cpts_attr, cext_attr = curve.CreatePointsAttr(), curve.CreateExtentAttr()
             arrow = UsdGeom.BasisCurves.Define(stage, f"{root}/{('RightReaction', 'LeftReaction')[w]}")
             arrow.CreateTypeAttr(UsdGeom.Tokens.linear)
@@ -183,16 +264,17 @@ def export_usd(
             arrow.CreateWidthsAttr(Vt.FloatArray([float(span / 100)]))
             arrow.SetWidthsInterpolation(UsdGeom.Tokens.constant)
             arrow.CreateDisplayColorPrimvar(UsdGeom.Tokens.constant).Set(Vt.Vec3fArray([Gf.Vec3f(0.1, 0.6, 0.1)]))
+            _bind(arrow.GetPrim(), mats["Reaction"])
             apts_attr, aext_attr = arrow.CreatePointsAttr(), arrow.CreateExtentAttr()
-            surf = wing_surface_points(
-                result.node_R[:, k, w], result.node_p[:, k, w], result.node_chord[k], SIDES[w], chord_points
-            )  # [T, N, M, 3]
+            surf = wing_surface_points(R_all[:, k, w], p_all[:, k, w], result.node_chord[k], SIDES[w], chord_points)
+            nrm = wing_normals(surf)  # [T, N, M, 3]
             for t in range(T):
-                c = Usd.TimeCode(float(codes[t, k]))
+                c = Usd.TimeCode(float(t))
                 P = surf[t].reshape(-1, 3).astype(np.float32)
                 pts_attr.Set(Vt.Vec3fArray.FromNumpy(P), c)
+                nrm_attr.Set(Vt.Vec3fArray.FromNumpy(nrm[t].reshape(-1, 3).astype(np.float32)), c)
                 ext_attr.Set(Vt.Vec3fArray([Gf.Vec3f(*map(float, P.min(0))), Gf.Vec3f(*map(float, P.max(0)))]), c)
-                le = result.node_p[t, k, w].astype(np.float32)
+                le = p_all[t, k, w].astype(np.float32)
                 cpts_attr.Set(Vt.Vec3fArray.FromNumpy(le), c)
                 r = float(max(result.leading_edge_radius[k], 1e-4))
                 cext_attr.Set(
@@ -213,17 +295,17 @@ def export_usd(
     return path
 
 
-def validate_stage(path) -> list[str]:
-    """Errors reported by every validator of usd-core's UsdValidation registry (the framework behind usdchecker)."""
+def validate_stage(path, warnings: bool = False) -> list[str]:
+    """Errors (and with ``warnings`` also warnings) reported by every validator of usd-core's UsdValidation registry
+    (the framework behind usdchecker)."""
     from pxr import Usd, UsdValidation
 
     stage = Usd.Stage.Open(str(path))
     reg = UsdValidation.ValidationRegistry()
     ctx = UsdValidation.ValidationContext(reg.GetOrLoadAllValidators())
     errors = ctx.Validate(stage)
-    return [
-        f"{e.GetName()}: {e.GetMessage()}" for e in errors if e.GetType() in (UsdValidation.ValidationErrorType.Error,)
-    ]
+    kinds = (UsdValidation.ValidationErrorType.Error,) + ((UsdValidation.ValidationErrorType.Warn,) if warnings else ())
+    return [f"{e.GetName()}: {e.GetMessage()}" for e in errors if e.GetType() in kinds]
 
 
 def preview_figure(path, frame: float, elev: float = 25.0, azim: float = -60.0):
