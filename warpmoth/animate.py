@@ -112,8 +112,9 @@ def _frame_indices(times: np.ndarray, fps: float, slowmo: float, start, end) -> 
     return idx
 
 
-def tracks_from_result(res, field, fps, slowmo, instances=None, start=None, end=None, chord_points=5):
-    """Tracks of the node-recorded instances of a Result (all, or ``instances``: indices of the batch)."""
+def tracks_from_result(res, field, fps, slowmo, instances=None, start=None, end=None, chord_points=5, indices=None):
+    """Tracks of the node-recorded instances of a Result (all, or ``instances``: indices of the batch), at the records
+    of the video frames (or at the record ``indices`` given)."""
     if res.node_R is None:
         raise SceneError(
             "the result has no node data: simulate with record_nodes=[...] (CLI: warpmoth run ... --video FILE or "
@@ -137,7 +138,7 @@ def tracks_from_result(res, field, fps, slowmo, instances=None, start=None, end=
     tracks = []
     for k in ks:
         b = inst[k]
-        idx = _frame_indices(res.time[:, b], fps, slowmo, start, end)
+        idx = _frame_indices(res.time[:, b], fps, slowmo, start, end) if indices is None else np.asarray(indices)
         R, p = res.node_R[idx, k], res.node_p[idx, k]  # [F, 2, N, 3, 3], [F, 2, N, 3]
         surf = np.stack(
             [wing_surface_points(R[:, w], p[:, w], res.node_chord[k], SIDES[w], chord_points) for w in (0, 1)], 1

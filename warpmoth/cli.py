@@ -377,6 +377,48 @@ if click is not None:
 if click is not None:
 
     @cli.command()
+    @click.argument("run_dir", type=click.Path(exists=True))
+    @click.option("--out", "out", default=None, help="page to write (default: RUN_DIR/view.html)")
+    @click.option("--port", default=8000, show_default=True, help="local port to serve the page on (0: any free one)")
+    @click.option("--host", default="127.0.0.1", show_default=True, help="address to bind (local only by default)")
+    @click.option("--instances", default=None, help="comma list of instance indices (default: all with node data)")
+    @click.option("--max-frames", default=400, show_default=True, help="at most this many frames (every n-th record)")
+    @click.option(
+        "--field",
+        default="torsion",
+        show_default=True,
+        type=click.Choice(["torsion", "bending_n", "bending_a"]),
+        help="initial wing colouring (the page switches between all three)",
+    )
+    @click.option("--no-serve", is_flag=True, help="only write the page")
+    def view(run_dir, out, port, host, instances, max_frames, field, no_serve):
+        """Write a self-contained HTML player of RUN_DIR (a `warpmoth run` folder with node data: run with --video or
+        --usd) and serve it on a local port: play/pause, time slider, speed, instance picker, field colouring, and a
+        lift plot with a cursor.  three.js is inlined in the page (vendored in the package): no network needed."""
+        from .view import serve, write_viewer
+
+        try:
+            inst = None if instances is None else [int(v) for v in instances.split(",") if v.strip()]
+        except ValueError:
+            raise SceneError(f"--instances {instances!r}: a comma list of integers") from None
+        page = write_viewer(run_dir, out, instances=inst, max_frames=max_frames, field=field)
+        click.echo(f"wrote {page}")
+        if no_serve:
+            return
+        server = serve(page.parent, port=port, host=host)
+        click.echo(f"serving http://{host}:{server.server_address[1]}/{page.name}  (Ctrl-C to stop)")
+        sys.stdout.flush()
+        try:
+            server.serve_forever()
+        except KeyboardInterrupt:
+            pass
+        finally:
+            server.server_close()
+
+
+if click is not None:
+
+    @cli.command()
     @click.argument("scene_name", default="hawkmoth")
     @click.option(
         "--out", "out", default="figures", show_default=True, type=click.Path(file_okay=False), help="output folder"
