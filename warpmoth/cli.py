@@ -97,9 +97,42 @@ if click is not None:
         "--usd-instances",
         default="4",
         show_default=True,
-        help="instances in the stage: a count K (the first K) or a comma list of indices",
+        help="instances in the stage / video (node data saved): a count K (the first K) or a comma list of indices",
     )
-    @click.option("--fps", default=0.0, show_default=True, help="USD frame rate (0: one frame per recorded step)")
+    @click.option(
+        "--fps",
+        default=0.0,
+        show_default=True,
+        help="USD frames per simulated second (0: one frame per recorded step)",
+    )
+    @click.option(
+        "--video",
+        "video",
+        default=None,
+        type=click.Path(dir_okay=False),
+        help="also write an animation (.gif or .mp4) of the --usd-instances (needs warpmoth[video] for .mp4); "
+        "node data are then saved in trajectory.npz (warpmoth animate OUT redraws it)",
+    )
+    @click.option(
+        "--video-field",
+        default="torsion",
+        show_default=True,
+        type=click.Choice(["torsion", "bending_n", "bending_a"]),
+        help="wing colouring of --video",
+    )
+    @click.option(
+        "--video-view",
+        default="side",
+        show_default=True,
+        type=click.Choice(["side", "front", "top", "follow"]),
+        help="camera of --video",
+    )
+    @click.option(
+        "--slowmo",
+        default=50.0,
+        show_default=True,
+        help="slow-motion factor of --video and of the --usd stage's playback (timeCodesPerSecond = fps / slowmo)",
+    )
     @click.option(
         "--tethered/--no-tethered",
         default=True,
@@ -124,6 +157,10 @@ if click is not None:
         usd,
         usd_instances,
         fps,
+        video,
+        video_field,
+        video_view,
+        slowmo,
         tethered,
         restart,
         quiet,
@@ -157,6 +194,13 @@ if click is not None:
             click.echo(f"… compiled in {time.perf_counter() - t_compile:.1f} s", err=True)
         nsteps, _ = sim._record_count(periods, record_every)  # periods / record_every refused here, not mid-way
         nodes = None
+        if not (slowmo > 0 and slowmo != float("inf")):
+            raise SceneError(f"--slowmo = {slowmo}: must be a number > 0")
+        if video:
+            from .animate import check_video_path
+
+            check_video_path(video, "--video", made=outdir)
+            nodes = _instances(usd_instances, batch)
         if usd:
             _check_usd_path(Path(usd))
             nodes = _instances(usd_instances, batch)
@@ -200,8 +244,13 @@ if click is not None:
             + (f"; tethered twin {t_twin:.2f} s)" if twin else ")")
         )
         if usd:
-            _export_usd_atomic(res, Path(usd), fps or None)
+            _export_usd_atomic(res, Path(usd), fps or None, slowmo)
             click.echo(f"wrote {usd} ({len(nodes)} instances, {res.time.shape[0]} frames)")
+        if video:
+            from .animate import animate
+
+            info = animate(res, video, field=video_field, view=video_view, slowmo=slowmo)
+            click.echo(f"wrote {video} ({info['frames']} frames, {info['frames_per_second']:.0f} frames/s)")
         for p in (ck, ck_t):
             RunCheckpoint(p, "").remove_folder()
 
@@ -259,7 +308,7 @@ def _check_usd_path(path: Path):
     _pxr()  # usd-core installed (a named error otherwise)
 
 
-def _export_usd_atomic(res, path: Path, fps):
+def _export_usd_atomic(res, path: Path, fps, slowmo: float = 50.0):
     """export_usd into a private temporary folder beside ``path``, then rename the stage into place."""
     import shutil
     import tempfile
@@ -270,7 +319,7 @@ def _export_usd_atomic(res, path: Path, fps):
     tmpdir = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent if str(path.parent) else "."))
     try:
         tmp = tmpdir / path.name
-        export_usd(res, tmp, fps=fps)
+        export_usd(res, tmp, fps=fps, slowmo=slowmo)
         with open(tmp, "rb+") as f:
             os.fsync(f.fileno())
         check_not_symlink(path, "USD stage")
@@ -299,11 +348,110 @@ if click is not None:
     @click.argument("usd_file", type=click.Path(exists=True, dir_okay=False))
     @click.option("--frame", default=0.0, show_default=True, help="time code to draw")
     @click.option("--out", "out", default="preview.png", show_default=True, help="PNG to write")
-    def preview(usd_file, frame, out):
-        """Draw the meshes of a USD stage at one time code (matplotlib, from the stage)."""
+    @click.option("--elev", default=25.0, show_default=True, help="camera elevation (deg)")
+    @click.option("--azim", default=-60.0, show_default=True, help="camera azimuth (deg)")
+    def preview(usd_file, frame, out, elev, azim):
+        """Draw a USD stage at one time code (matplotlib, from the stage): meshes, leading edges, reaction arrows and
+        the colour bar of the wing colours."""
         from .usd import preview as _preview
 
-        click.echo(f"wrote {_preview(usd_file, frame, out)}")
+        click.echo(f"wrote {_preview(usd_file, frame, out, elev=elev, azim=azim)}")
+
+
+if click is not None:
+
+    @cli.command()
+    @click.argument("source", type=click.Path(exists=True))
+    @click.option("--out", "out", default="moth.gif", show_default=True, help="animation to write: .gif or .mp4")
+    @click.option(
+        "--field",
+        default="torsion",
+        show_default=True,
+        type=click.Choice(["torsion", "bending_n", "bending_a"]),
+        help="wing colouring: an angular component of the internal wrench Lambda (N m)",
+    )
+    @click.option(
+        "--view",
+        default="side",
+        show_default=True,
+        type=click.Choice(["side", "front", "top", "follow"]),
+        help="camera",
+    )
+    @click.option("--slowmo", default=50.0, show_default=True, help="slow-motion factor (simulated time x slowmo)")
+    @click.option("--fps", default=25.0, show_default=True, help="video frames per second")
+    @click.option("--instances", default=None, help="comma list of instance indices (default: all with node data)")
+    @click.option("--start", default=None, type=float, help="start of the window, simulated ms (default: first record)")
+    @click.option("--end", default=None, type=float, help="end of the window, simulated ms (default: last record)")
+    @click.option("--size", default="800x450", show_default=True, help="frame size in pixels, WxH")
+    def animate(source, out, field, view, slowmo, fps, instances, start, end, size):
+        """Animate SOURCE (a `warpmoth run` folder with node data, i.e. run with --video or --usd, its trajectory.npz,
+        or a USD stage) to a GIF or MP4: deformed wings coloured by FIELD, leading edges, reaction arrows, thorax
+        trail and a clock in simulated ms."""
+        from .animate import animate as _animate
+
+        try:
+            w, h = (int(v) for v in size.lower().split("x"))
+            inst = None if instances is None else [int(v) for v in instances.split(",") if v.strip()]
+        except ValueError:
+            raise SceneError(f"--size {size!r} / --instances {instances!r}: WxH and a comma list of integers") from None
+        info = _animate(
+            source,
+            out,
+            field=field,
+            view=view,
+            slowmo=slowmo,
+            fps=fps,
+            instances=inst,
+            start=None if start is None else start * 1e-3,
+            end=None if end is None else end * 1e-3,
+            size=(w, h),
+        )
+        click.echo(
+            f"wrote {info['path']} ({info['frames']} frames, {info['frames'] / fps:.1f} s of video, "
+            f"{info['frames_per_second']:.0f} frames/s)"
+        )
+
+
+if click is not None:
+
+    @cli.command()
+    @click.argument("run_dir", type=click.Path(exists=True))
+    @click.option("--out", "out", default=None, help="page to write (default: RUN_DIR/view.html)")
+    @click.option("--port", default=8000, show_default=True, help="local port to serve the page on (0: any free one)")
+    @click.option("--host", default="127.0.0.1", show_default=True, help="address to bind (local only by default)")
+    @click.option("--instances", default=None, help="comma list of instance indices (default: all with node data)")
+    @click.option("--max-frames", default=400, show_default=True, help="at most this many frames (every n-th record)")
+    @click.option(
+        "--field",
+        default="torsion",
+        show_default=True,
+        type=click.Choice(["torsion", "bending_n", "bending_a"]),
+        help="initial wing colouring (the page switches between all three)",
+    )
+    @click.option("--no-serve", is_flag=True, help="only write the page")
+    def view(run_dir, out, port, host, instances, max_frames, field, no_serve):
+        """Write a self-contained HTML player of RUN_DIR (a `warpmoth run` folder with node data: run with --video or
+        --usd) and serve it on a local port: play/pause, time slider, speed, instance picker, field colouring, and a
+        lift plot with a cursor.  three.js is inlined in the page (vendored in the package): no network needed."""
+        from .view import serve, write_viewer
+
+        try:
+            inst = None if instances is None else [int(v) for v in instances.split(",") if v.strip()]
+        except ValueError:
+            raise SceneError(f"--instances {instances!r}: a comma list of integers") from None
+        page = write_viewer(run_dir, out, instances=inst, max_frames=max_frames, field=field)
+        click.echo(f"wrote {page}")
+        if no_serve:
+            return
+        server = serve(page.parent, port=port, host=host)
+        click.echo(f"serving http://{host}:{server.server_address[1]}/{page.name}  (Ctrl-C to stop)")
+        sys.stdout.flush()
+        try:
+            server.serve_forever()
+        except KeyboardInterrupt:
+            pass
+        finally:
+            server.server_close()
 
 
 if click is not None:
@@ -316,11 +464,16 @@ if click is not None:
     @click.option("--periods", default=5.0, show_default=True, help="flapping periods to simulate")
     @click.option("--device", default="cpu", show_default=True, help="cpu, cuda or cuda:N")
     @click.option("--set", "sets", multiple=True, metavar="KEY=VALUE", help="override a scene value (repeatable)")
-    def figures(scene_name, out, periods, device, sets):
-        """Write the paper's Figs 5-8 (thorax position, internal torques, lift of one wing, reaction torques) as PNG."""
+    @click.option(
+        "--format", "fmt", default="png", show_default=True, type=click.Choice(["png", "pdf", "svg"]), help="file type"
+    )
+    def figures(scene_name, out, periods, device, sets, fmt):
+        """Write the paper's Figs 5-8 (thorax position and attitude, internal torques and their space-time map, lift
+        of one wing with its mean and the weight share, reaction torques) as PNG (150 dpi), PDF or SVG."""
         from .figures import make_figures
 
-        for name, path in make_figures(_scene(scene_name, sets), out, periods=periods, device=device).items():
+        sc = _scene(scene_name, sets)
+        for name, path in make_figures(sc, out, periods=periods, device=device, fmt=fmt).items():
             click.echo(f"{name}: {path}")
 
 
@@ -484,13 +637,19 @@ if click is not None:
         help="what to plot (a metric of the store, or the status)",
     )
     @click.option("--x", "x", default=None, help="parameter on the x axis (default: the first)")
-    @click.option("--y", "y", default=None, help="parameter on the y axis (default: the second, if any)")
-    @click.option("--out", "out", default="scan.png", show_default=True, help="PNG to write")
-    def scan_plot(store, metric, x, y, out):
-        """Plot a metric of a scan store over one or two parameters (PNG)."""
+    @click.option(
+        "--y", "y", default=None, help='parameter on the y axis (default: the second, if any; "" for a line over x)'
+    )
+    @click.option(
+        "--z", "z", default=None, help="parameter of the small multiples, one panel per value (default: the third)"
+    )
+    @click.option("--out", "out", default="scan.png", show_default=True, help="PNG, PDF or SVG to write")
+    def scan_plot(store, metric, x, y, z, out):
+        """Plot a metric of a scan store over one, two or three parameters (small multiples for the third); designs
+        that are not ok are marked with x."""
         from .scan import plot_scan
 
-        click.echo(f"wrote {plot_scan(store, metric, out, x=x, y=y)}")
+        click.echo(f"wrote {plot_scan(store, metric, out, x=x, y=y, z=z)}")
 
     @cli.command("scan-export")
     @click.argument("store", type=click.Path(exists=True, file_okay=False))
