@@ -70,8 +70,13 @@ def test_fig7_mean_lift_and_weight_lines(figs):
     sc = warpmoth.load_scene("hawkmoth", SMALL)
     res = warpmoth.Simulator(sc.with_overrides({"thorax.mode": "free"})).run(periods=2)
     lines = {ln.get_gid(): ln for ln in figs["fig7"].axes[0].get_lines() if ln.get_gid()}
-    mean = res.period_mean(res.aero_force[:, 0, 0, :, 2].sum(-1))[0]
-    np.testing.assert_allclose(lines["mean_lift_free"].get_ydata(), [mean * 1e3] * 2, rtol=1e-12)
+    # symmetric flapping: one wing carries half of the mean lift (device accumulator, a second computation)
+    mean = res.metrics["mean_lift_N"][0] / 2
+    np.testing.assert_allclose(lines["mean_lift_free"].get_ydata(), [mean * 1e3] * 2, rtol=1e-10)
+    teth = warpmoth.Simulator(sc.with_overrides({"thorax.mode": "tethered"})).run(periods=2)
+    np.testing.assert_allclose(
+        lines["mean_lift_tethered"].get_ydata(), [teth.metrics["mean_lift_N"][0] / 2 * 1e3] * 2, rtol=1e-10
+    )
     w = res.total_mass[0] * np.linalg.norm(res.gravity[0])
     np.testing.assert_allclose(lines["half_weight"].get_ydata(), [w / 2 * 1e3] * 2, rtol=1e-12)
     assert "tethered" in lines["mean_lift_tethered"].get_label()

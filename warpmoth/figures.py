@@ -90,12 +90,12 @@ def build_figures(scene: Scene, periods: float = 5, device: str = "cpu") -> dict
     fig, ax = plt.subplots(figsize=(8, 4.6), layout="constrained")
     weight = float(free.total_mass[0] * np.linalg.norm(free.gravity[0]))
     for res, style, mode in ((free, "-", "free"), (teth, "--", "tethered")):
-        Fz = res.aero_force[:, 0, 0, :, 2]  # right wing, components
+        Fz = res.aero_force[:, 0, 0, :, 2]  # right wing, components [T, 3]
         ax.plot(res.time[:, 0] * 1e3, Fz.sum(-1) * 1e3, "k" + style, label=f"total ({mode})")
         if mode == "free":
             for k, name in enumerate(COMPONENTS):
                 ax.plot(res.time[:, 0] * 1e3, Fz[:, k] * 1e3, style, lw=1.0, label=f"{name} ({mode})")
-        mean = float(res.period_mean(Fz.sum(-1))[0])
+        mean = float(res.period_mean(res.aero_force[:, :, 0, :, 2].sum(-1))[0])  # [T, B] -> instance 0
         ax.axhline(mean * 1e3, color="tab:red" if mode == "free" else "tab:purple", ls=style, lw=1.2,
                    label=f"mean lift ({mode}) = {mean * 1e3:.2f} mN", gid=f"mean_lift_{mode}")  # fmt: skip
     ax.axhline(weight / 2 * 1e3, color="tab:brown", ls=":", lw=1.8, label=f"weight / 2 = {weight / 2 * 1e3:.2f} mN",

@@ -451,6 +451,9 @@ class Result:
     def period_mean(self, x: np.ndarray) -> np.ndarray:
         """Mean over the whole periods after the first (:meth:`period_weights`) of a [T, B, ...] array; NaN for a
         diverged instance (its records after the divergence are of a frozen state)."""
+        x = np.asarray(x)
+        if x.ndim < 2 or x.shape[:2] != self.time.shape:
+            raise ValueError(f"period_mean: an array [T, B, ...] = {self.time.shape} + ... is needed, not {x.shape}")
         w = self.period_weights()
         w = w.reshape(w.shape + (1,) * (x.ndim - 2))
         m = (x * w).sum(axis=0) / w.sum(axis=0)
