@@ -65,6 +65,17 @@ def thorax_dynamics(S):
         """(p_dot, q_dot) = (R V, q (x) (0, Omega) / 2): kinematics of g_o from its body twist (eq 14)."""
         return sp.quat_to_rot(q) * sp.lin(eta), sp.quat_rate(q, sp.ang(eta))
 
+    @wp.func
+    def stage_rates(m: S, ax: vec3, g: vec3, mode: int, q: vec4, eta: vec6, Mp0: mat66, Mp1: mat66, Fp0: vec6,
+                    Fp1: vec6):  # fmt: skip
+        """The state derivative (p_dot, q_dot, eta_dot_o) at a stage state: eq (14) and the solve of (10) with
+        M0+ (11), F0+ (12) from the stage's sweep (Mp, Fp: the two wings' terms)."""
+        Mo = thorax_inertia(m, ax)
+        M0p, F0p = assemble_thorax(Mo, g, q, eta, Mp0, Mp1, Fp0, Fp1)
+        ed = thorax_acceleration(M0p, F0p, mode)
+        pd, qd = state_rate(q, eta)
+        return pd, qd, ed
+
     @wp.kernel(module=MOD)
     def rk4_stage(
         # model
@@ -81,14 +92,10 @@ def thorax_dynamics(S):
         """One RK4 stage: derivative at the stage state via (10), and the next stage state y0 + c h k."""
         b = wp.tid()
         h = model.dt[b]
-        q = ys.q[b]
-        eta = ys.eta[b]
-        Mo = thorax_inertia(model.thorax_mass[b], model.thorax_semi_axes[b])
-        M0p, F0p = assemble_thorax(
-            Mo, model.gravity[b], q, eta, sweep.M_plus[b, 0], sweep.M_plus[b, 1], sweep.F_plus[b, 0], sweep.F_plus[b, 1]
-        )
-        ed = thorax_acceleration(M0p, F0p, model.mode)
-        pd, qd = state_rate(q, eta)
+        pd, qd, ed = stage_rates(
+            model.thorax_mass[b], model.thorax_semi_axes[b], model.gravity[b], model.mode, ys.q[b], ys.eta[b],
+            sweep.M_plus[b, 0], sweep.M_plus[b, 1], sweep.F_plus[b, 0], sweep.F_plus[b, 1],
+        )  # fmt: skip
         k_out.p[b] = pd
         k_out.q[b] = qd
         k_out.eta[b] = ed
@@ -126,14 +133,10 @@ def thorax_dynamics(S):
             state_out.step[b] = y0.step[b]
             state_out.status[b] = y0.status[b]
             return
-        q = ys.q[b]
-        eta = ys.eta[b]
-        Mo = thorax_inertia(model.thorax_mass[b], model.thorax_semi_axes[b])
-        M0p, F0p = assemble_thorax(
-            Mo, model.gravity[b], q, eta, sweep.M_plus[b, 0], sweep.M_plus[b, 1], sweep.F_plus[b, 0], sweep.F_plus[b, 1]
-        )
-        ed = thorax_acceleration(M0p, F0p, model.mode)
-        pd, qd = state_rate(q, eta)
+        pd, qd, ed = stage_rates(
+            model.thorax_mass[b], model.thorax_semi_axes[b], model.gravity[b], model.mode, ys.q[b], ys.eta[b],
+            sweep.M_plus[b, 0], sweep.M_plus[b, 1], sweep.F_plus[b, 0], sweep.F_plus[b, 1],
+        )  # fmt: skip
         s6 = h / S(6.0)
         two = S(2.0)
         pn = y0.p[b] + s6 * (k1.p[b] + two * k2.p[b] + two * k3.p[b] + pd)
