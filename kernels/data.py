@@ -179,6 +179,7 @@ def device_types(S):
             "node_Ma": a3(dtype=mat66),  # M_s + M_add, M_add
             "node_Fav": a3(dtype=vec6),  # velocity part of the added-mass force
             "node_strain_rate": a3(dtype=vec3),  # imposed angular strain rates (K_X, K_Y, K_Z)_dot
+            "node_aero": a3(dtype=vec6),  # stationary + rotational aerodynamic wrench per unit span, node frame
         },
     )
     Observation = _struct(

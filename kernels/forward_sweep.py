@@ -276,6 +276,7 @@ def forward_sweep(S):
                 p_rot = p_rot + weight * wp.dot(fr, eta)
                 out.node_Ma[b, w, i] = Ma
                 out.node_Fav[b, w, i] = fav
+                out.node_aero[b, w, i] = fs + fr
                 out.node_strain_rate[b, w, i] = vec3(
                     profile_value(kind_x, ax1, ax2, x) * hx[1],
                     profile_value(kind_y, ay1, ay2, x) * hy[1],

@@ -84,6 +84,56 @@ def test_cli_run_video_saves_node_data_and_animate_redraws_it(tmp_path):
     assert len(mp4_frames(tmp_path / "w.mp4")[1]) == 11  # 20 ms at 1 frame / 2 ms
 
 
+def test_node_aero_integrates_to_the_recorded_aero_force(tmp_path):
+    # the per-node stationary + rotational aerodynamic wrench per unit span (section frames), integrated over the span
+    # with the trapezoid weights of the nodes, is the recorded aerodynamic force of the wing (world axes), and its
+    # moment about the thorax centre the recorded aerodynamic moment
+    sc = warpmoth.load_scene("hawkmoth", SMALL)
+    sim = warpmoth.Simulator(sc, batch=2, params={"kinematics.flap.amplitude_deg": [45.0, 70.0]})
+    res = sim.run(periods=0.25, snapshots=[0], record_nodes=[1])
+    T, N = res.time.shape[0], res.node_x.shape[1]
+    assert res.node_aero.shape == (T, 1, 2, N, 6)
+    assert QUANTITIES["node_aero"].units == "N/m, N"
+    x = res.node_x[1]
+    w = np.zeros(N)
+    w[1:] += 0.5 * np.diff(x)
+    w[:-1] += 0.5 * np.diff(x)
+    R, p, a = res.node_R[:, 0], res.node_p[:, 0], res.node_aero[:, 0]  # [T, 2, N, ...]
+    f = np.einsum("twnij,twnj->twni", R, a[..., :3])  # world axes
+    m = np.einsum("twnij,twnj->twni", R, a[..., 3:]) + np.cross(p - res.position[:, 1, None, None], f)
+    force = np.einsum("n,twni->twi", w, f)
+    moment = np.einsum("n,twni->twi", w, m)
+    want_f = res.aero_force[:, 1, :, 0] + res.aero_force[:, 1, :, 1]  # stationary + rotational [T, 2, 3]
+    want_m = res.aero_moment[:, 1, :, 0] + res.aero_moment[:, 1, :, 1]
+    assert np.abs(want_f).max() > 1e-3  # a real force (N)
+    np.testing.assert_allclose(force, want_f, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(moment, want_m, rtol=0, atol=1e-12)
+    # the normal component carries the aerodynamic force (not zero, not the whole of it along s)
+    assert np.abs(a[..., 1]).max() > 10 * np.abs(a[..., 0]).max()
+
+
+def test_animate_aero_normal_field(small_result, tmp_path):
+    info = animate(small_result, tmp_path / "a.gif", field="aero_normal", slowmo=10, size=(320, 180))
+    assert info["colour_bar"].endswith("(N/m)") and "f_n" in info["colour_bar"]
+    assert len(gif_frames(tmp_path / "a.gif")) == 6
+    tors = animate(small_result, tmp_path / "t.gif", slowmo=10, size=(320, 180))
+    assert tors["colour_bar"].endswith("(mN m)")
+    assert (
+        np.abs(gif_frames(tmp_path / "a.gif")[2] - gif_frames(tmp_path / "t.gif")[2]).sum(-1).astype(bool).mean()
+        > 0.002
+    )
+    small_result.save_npz(tmp_path / "trajectory.npz")
+    code = main(
+        ["animate", str(tmp_path), "--out", str(tmp_path / "c.gif"), "--field", "aero_normal", "--slowmo", "10"]
+    )
+    assert code in (None, 0) and len(gif_frames(tmp_path / "c.gif")) == 6
+    # a result saved before node_aero existed: refused by name
+    old = Result.load(tmp_path)
+    old.node_aero = None
+    with pytest.raises(warpmoth.SceneError, match="no node_aero"):
+        animate(old, tmp_path / "x.gif", field="aero_normal")
+
+
 def test_refused_before_any_work(small_result, tmp_path, capsys, monkeypatch):
     out = tmp_path / "run"
     # a bad extension: refused before the simulation (no output folder made)

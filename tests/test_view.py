@@ -41,7 +41,8 @@ def test_page_is_self_contained(run_dir, tmp_path):
     assert d["frames"] == 27 and d["instances"][0].startswith("instance 0") and len(d["instances"]) == 2
     # 81 records every 3rd: 27 frames; the lift at full resolution, per instance
     assert len(d["lift"]["t_ms"]) == 81 and len(d["lift"]["mN"]) == 2
-    assert set(d["fields"]) == {"torsion", "bending_n", "bending_a"}
+    assert set(d["fields"]) == {"torsion", "bending_n", "bending_a", "aero_normal"}
+    assert d["field_units"] == {"torsion": "mN m", "bending_n": "mN m", "bending_a": "mN m", "aero_normal": "N/m"}
 
 
 def test_page_refusals(tmp_path):
@@ -107,6 +108,10 @@ def test_viewer_in_chromium(run_dir):
                 page.select_option("#field", "bending_a")  # another colouring
                 c = shot("#view")
                 assert np.abs(b - c).sum(-1).astype(bool).mean() > 0.002
+                page.select_option("#field", "aero_normal")  # the aerodynamic force density, in N/m
+                assert page.locator("#cbar-title").inner_text().endswith("(N/m)")
+                assert np.abs(c - shot("#view")).sum(-1).astype(bool).mean() > 0.002
+                page.select_option("#field", "bending_a")
                 page.select_option("#instance", "1")  # one instance only, camera on it
                 assert np.abs(c - shot("#view")).sum(-1).astype(bool).mean() > 0.002
                 box = page.locator("#lift").bounding_box()  # a click on the plot seeks to that time

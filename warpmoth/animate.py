@@ -1,8 +1,9 @@
 """Animations of simulated moths (GIF / MP4) with matplotlib (Agg) and ``matplotlib.animation``.
 
 The wing membranes are the surfaces of :func:`warpmoth.usd.wing_surface_points` (leading edge -> trailing edge along
-each section's chord direction, as in the USD stage), coloured per face by a chosen field of the internal wrench
-(the angular components of Lambda: torsion = Lambda_s, bending_n, bending_a) on a diverging map centred on zero,
+each section's chord direction, as in the USD stage), coloured per face by a chosen field (:data:`FIELDS`: the
+angular components of the internal wrench Lambda, torsion = Lambda_s, bending_n, bending_a, in mN m, or the membrane-
+normal stationary + rotational aerodynamic force per unit span, aero_normal, in N/m) on a diverging map centred on zero,
 with the leading-edge curves, the reaction-force arrows F_j at the wing roots, the thorax (ellipsoid) and its trail,
 a clock in simulated milliseconds and a slow-motion factor.  The 3-D scene is projected orthographically on the
 host (painter's algorithm, one ``PolyCollection`` per instance), which is much faster than ``mplot3d``.
@@ -26,11 +27,28 @@ from .frames import quat_to_matrix
 from .scene import SceneError
 from .usd import COLORMAP, SIDES, _ellipsoid, _grid_topology, wing_surface_points
 
-FIELDS = {  # name -> (component of Lambda (linear 0-2, angular 3-5), label)
-    "torsion": (3, "torsion torque $\\Lambda_s$"),
-    "bending_n": (4, "bending torque $\\Lambda_n$"),
-    "bending_a": (5, "bending torque $\\Lambda_a$"),
+
+@dataclass(frozen=True)
+class Field:
+    """A wing colouring: component ``component`` of the node array ``source`` of a Result ([T, K, 2, N, 6], section
+    frames), shown as ``value * scale`` in ``unit``."""
+
+    source: str
+    component: int
+    label: str  # matplotlib (mathtext)
+    text: str  # plain text (the browser viewer)
+    unit: str
+    scale: float
+
+
+FIELDS = {  # name -> Field
+    "torsion": Field("node_lambda", 3, "torsion torque $\\Lambda_s$", "torsion torque Lambda_s", "mN m", 1e3),
+    "bending_n": Field("node_lambda", 4, "bending torque $\\Lambda_n$", "bending torque Lambda_n", "mN m", 1e3),
+    "bending_a": Field("node_lambda", 5, "bending torque $\\Lambda_a$", "bending torque Lambda_a", "mN m", 1e3),
+    # stationary + rotational aerodynamic force per unit span along the membrane normal n
+    "aero_normal": Field("node_aero", 1, "aero force density $f_n$", "aero force density f_n (normal)", "N/m", 1.0),
 }
+
 VIEWS = {  # name -> (elevation, azimuth) in degrees (matplotlib's convention), screen axis labels
     "side": (0.0, -90.0, ("x", "z")),
     "front": (0.0, 0.0, ("y", "z")),
@@ -129,7 +147,10 @@ def tracks_from_result(res, field, fps, slowmo, instances=None, start=None, end=
             if int(i) not in inst:
                 raise SceneError(f"instance {i}: has no node data (recorded: {inst})")
             ks.append(inst.index(int(i)))
-    comp = FIELDS[field][0]
+    fd = FIELDS[field]
+    values = getattr(res, fd.source, None)
+    if values is None:
+        raise SceneError(f"field {field!r}: the result has no {fd.source} (recorded by an older warpmoth: re-run it)")
     span = float(res.scene["wing.span"])
     f_world = np.einsum("tkwij,tkwj->tkwi", res.node_R[:, :, :, 0], res.node_lambda[:, :, :, 0, :3])
     fmax = float(np.nanmax(np.linalg.norm(f_world[:, ks], axis=-1))) if len(ks) else 0.0
@@ -143,7 +164,7 @@ def tracks_from_result(res, field, fps, slowmo, instances=None, start=None, end=
         surf = np.stack(
             [wing_surface_points(R[:, w], p[:, w], res.node_chord[k], SIDES[w], chord_points) for w in (0, 1)], 1
         )
-        lam = res.node_lambda[idx, k][..., comp]  # [F, 2, N]
+        lam = values[idx, k][..., fd.component]  # [F, 2, N]
         root = p[:, :, 0]
         arrow = np.stack([root, root + scale * f_world[idx, k]], axis=2)
         label = f"instance {b}"
@@ -276,7 +297,8 @@ def animate(
     """Write an animation of ``source`` (a Result with node data, a run folder / trajectory.npz, or a USD stage) to
     ``out`` (.gif or .mp4).  ``slowmo``: simulated time runs ``slowmo`` times slower than the video; ``fps``: video
     frames per second; ``start``/``end``: simulated window in s; ``instances``: batch indices (default: all with node
-    data), drawn side by side.  Returns {"path", "frames", "seconds", "frames_per_second" (rendering speed)}.
+    data), drawn side by side.  Returns {"path", "frames", "seconds", "frames_per_second" (rendering speed),
+    "colour_bar" (its label, with the unit)}.
     Everything is checked before any frame is drawn."""
     out = check_video_path(out)
     if field not in FIELDS:
@@ -322,7 +344,8 @@ def _render(tracks, out, writer_cls, field, view, slowmo, fps, rng, w_px, h_px, 
     else:
         s = max(abs(rng[0]), abs(rng[1]))
     s = s if s > 0 else 1.0
-    norm = Normalize(vmin=-s * 1e3, vmax=s * 1e3)  # mN m, symmetric about 0 (diverging map centred on zero)
+    fd = FIELDS[field]
+    norm = Normalize(vmin=-s * fd.scale, vmax=s * fd.scale)  # display units, symmetric about 0 (diverging map)
     elev, azim, labels = VIEWS[view]
     r, u, d = _basis(elev, azim)
     F = min(len(t.time) for t in tracks)
@@ -378,7 +401,7 @@ def _render(tracks, out, writer_cls, field, view, slowmo, fps, rng, w_px, h_px, 
         wf = tr.surf.reshape(tr.surf.shape[0], 2, N * M, 3)[:F][:, :, q]  # [F, 2, Fw, 4, 3]
         if tr.face_value is not None:
             vals = np.repeat(tr.face_value[:F], M - 1, axis=-1)  # strips between nodes -> quads (node-major order)
-            wcol = cmap(norm(vals.reshape(F, -1) * 1e3))
+            wcol = cmap(norm(vals.reshape(F, -1) * fd.scale))
         else:
             wcol = np.concatenate([tr.face_rgb[:F].reshape(F, -1, 3), np.ones((F, 2 * len(q), 1))], axis=-1)
         bcol = np.broadcast_to(np.array([0.55, 0.42, 0.3, 1.0]), (F, len(bfaces), 4))
@@ -398,7 +421,7 @@ def _render(tracks, out, writer_cls, field, view, slowmo, fps, rng, w_px, h_px, 
     cax = fig.add_axes([1 - 1.0 / W, bottom + 0.1 * (top - bottom), 0.14 / W, 0.8 * (top - bottom)])
     sm = plt.cm.ScalarMappable(norm=norm, cmap=cmap)
     cb = fig.colorbar(sm, cax=cax)
-    cb.set_label(f"{FIELDS[field][1]} (mN m)")
+    cb.set_label(f"{fd.label} ({fd.unit})")
     ytxt = 1 - 0.22 / H
     clock = fig.text(left, ytxt, "", fontsize=11, family="monospace", va="center")
     fig.text(right, ytxt, f"view: {view}   slow motion x{slowmo:g}", fontsize=9, ha="right", va="center")
@@ -468,7 +491,8 @@ def _render(tracks, out, writer_cls, field, view, slowmo, fps, rng, w_px, h_px, 
         plt.close(fig)
         if os.path.exists(tmp):
             os.unlink(tmp)
-    return {"path": out, "frames": F, "seconds": wall, "frames_per_second": F / wall if wall > 0 else float("inf")}
+    fps_r = F / wall if wall > 0 else float("inf")
+    return {"path": out, "frames": F, "seconds": wall, "frames_per_second": fps_r, "colour_bar": cb.ax.get_ylabel()}
 
 
 def _blit_writer(cls):

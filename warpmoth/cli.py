@@ -19,6 +19,8 @@ from .errors import WarpmothError
 from .scan import METRICS
 from .scene import SCHEMA, SceneError, load_scene, parse_override
 
+FIELD_CHOICES = ["torsion", "bending_n", "bending_a", "aero_normal"]  # warpmoth.animate.FIELDS (not imported here)
+
 
 def _scan_examples() -> list[str]:
     from .examples import scan_examples
@@ -117,7 +119,7 @@ if click is not None:
         "--video-field",
         default="torsion",
         show_default=True,
-        type=click.Choice(["torsion", "bending_n", "bending_a"]),
+        type=click.Choice(FIELD_CHOICES),
         help="wing colouring of --video",
     )
     @click.option(
@@ -367,8 +369,9 @@ if click is not None:
         "--field",
         default="torsion",
         show_default=True,
-        type=click.Choice(["torsion", "bending_n", "bending_a"]),
-        help="wing colouring: an angular component of the internal wrench Lambda (N m)",
+        type=click.Choice(FIELD_CHOICES),
+        help="wing colouring: an angular component of the internal wrench Lambda (N m), or the normal aerodynamic "
+        "force per unit span (aero_normal, N/m)",
     )
     @click.option(
         "--view",
@@ -425,8 +428,8 @@ if click is not None:
         "--field",
         default="torsion",
         show_default=True,
-        type=click.Choice(["torsion", "bending_n", "bending_a"]),
-        help="initial wing colouring (the page switches between all three)",
+        type=click.Choice(FIELD_CHOICES),
+        help="initial wing colouring (the page switches between all of them)",
     )
     @click.option("--no-serve", is_flag=True, help="only write the page")
     def view(run_dir, out, port, host, instances, max_frames, field, no_serve):

@@ -14,7 +14,7 @@ from .result import RECORDED, Result, flag_nonfinite_records
 class Recorder:
     """Records of one run: ``record(index, obs, node_world)`` per record, ``result(...)`` at the end."""
 
-    NODE_FIELDS = ("node_R", "node_p", "node_lambda")
+    NODE_FIELDS = ("node_R", "node_p", "node_lambda", "node_aero")
 
     def __init__(self, record_steps: list[int], snapshots: set[int], record_nodes: list[int] | None):
         self.record_steps = list(record_steps)
@@ -47,6 +47,7 @@ class Recorder:
             self.lists["node_R"].append(R_w[self.record_nodes])
             self.lists["node_p"].append(p_w[self.record_nodes])
             self.lists["node_lambda"].append(obs.internal_wrench[self.record_nodes])
+            self.lists["node_aero"].append(obs.node_aero[self.record_nodes])
 
     def chunk(self, since: dict[str, int]) -> dict[str, np.ndarray]:
         """The records added after ``since`` (list lengths by name, from :meth:`lengths`), stacked per name."""
@@ -96,6 +97,7 @@ class Recorder:
         if self.record_nodes is not None:
             res.node_instances = np.array(self.record_nodes)
             res.node_R, res.node_p, res.node_lambda = L["node_R"], L["node_p"], L["node_lambda"]
+            res.node_aero = L["node_aero"]
             res.node_chord = node_chord
             res.leading_edge_radius = leading_edge_radius
         return res

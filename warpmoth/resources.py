@@ -173,7 +173,7 @@ def record_layout(scene, device: str = "cpu") -> RecordLayout:
         T = res.time.shape[0]
         rec = sum(np.asarray(getattr(res, k)).nbytes for k in RECORDED if getattr(res, k) is not None)
         snap = res.internal_wrench.nbytes + res.snapshot_time.nbytes
-        nodes = res.node_R.nbytes + res.node_p.nbytes + res.node_lambda.nbytes
+        nodes = res.node_R.nbytes + res.node_p.nbytes + res.node_lambda.nbytes + res.node_aero.nbytes
         _records[key] = RecordLayout(record=rec / (T * PROBE_BATCH), snapshot=snap / PROBE_BATCH, node_record=nodes / T)
     return _records[key]
 

@@ -41,7 +41,15 @@ RECORDED = (
 )
 
 # node data of the instances recorded with ``Simulator.run(record_nodes=[...])`` (saved when present)
-NODE_ARRAYS = ("node_instances", "node_R", "node_p", "node_lambda", "node_chord", "leading_edge_radius")
+NODE_ARRAYS = (
+    "node_instances",
+    "node_R",
+    "node_p",
+    "node_lambda",
+    "node_aero",
+    "node_chord",
+    "leading_edge_radius",
+)
 
 QUATERNION_ORDER = "(w, x, y, z): scalar first, unit quaternion of the thorax attitude (thorax frame -> world frame)"
 
@@ -121,6 +129,11 @@ QUANTITIES: dict[str, Quantity] = {
     "node_p": Quantity(("time", "node_instance", "wing", "node", "xyz"), "m", "leading-edge points, world frame"),
     "node_lambda": Quantity(
         ("time", "node_instance", "wing", "node", "screw"), WRENCH_UNITS, "internal wrench Lambda, section frames"
+    ),
+    "node_aero": Quantity(
+        ("time", "node_instance", "wing", "node", "screw"),
+        "N/m, N",
+        "stationary + rotational aerodynamic wrench per unit span at the leading-edge point, section frames",
     ),
     "node_chord": Quantity(("node_instance", "node"), "m", "chord at the nodes"),
     "leading_edge_radius": Quantity(("node_instance",), "m", "leading-edge radius"),
@@ -262,6 +275,7 @@ class Result:
     node_R: np.ndarray | None = None  # [T, K, 2, N, 3, 3] section frames (s, n, a) in the world
     node_p: np.ndarray | None = None  # [T, K, 2, N, 3] leading-edge points in the world
     node_lambda: np.ndarray | None = None  # [T, K, 2, N, 6] internal wrench Lambda (section frames)
+    node_aero: np.ndarray | None = None  # [T, K, 2, N, 6] stationary + rotational aero wrench per unit span (N/m, N)
     node_chord: np.ndarray | None = None  # [K, N] chord at the nodes
     leading_edge_radius: np.ndarray | None = None  # [K]
 
@@ -274,7 +288,7 @@ class Result:
         if self.internal_wrench is not None:
             out.update(snapshot_time=self.snapshot_time, internal_wrench=self.internal_wrench, node_x=self.node_x)
         if self.node_R is not None:  # node data of the recorded instances (record_nodes): USD / video export
-            out.update({k: np.asarray(getattr(self, k)) for k in NODE_ARRAYS})
+            out.update({k: np.asarray(getattr(self, k)) for k in NODE_ARRAYS if getattr(self, k) is not None})
         for k, v in self.params.items():
             out[f"param:{k}"] = v
         for k, v in self.metrics.items():

@@ -137,6 +137,7 @@ class Observation:
     aero_power: np.ndarray | None = None  # [B, 3] air -> wings (stat, rot, add)
     joint_power: np.ndarray | None = None  # [B, 3] actuation (flap joints, strain field, root pitch)
     internal_wrench: np.ndarray | None = None  # [B, 2, N, 6] Lambda (copy_field)
+    node_aero: np.ndarray | None = None  # [B, 2, N, 6] stationary + rotational aero wrench per unit span (copy_field)
     internal_wrench_root: np.ndarray | None = None  # [B, 2, 6] Lambda(0), frame j
 
 
@@ -334,6 +335,7 @@ class Simulator:
             lam = self._lam
             if copy_field:
                 o.internal_wrench = lam.field.numpy().copy()
+                o.node_aero = sw.node_aero.numpy().copy()
             o.internal_wrench_root = lam.root.numpy().copy()
             o.added_mass_root = lam.added_mass_wrench.numpy().copy()
             o.aero_force, o.aero_moment = aero_world(st["q"], o)

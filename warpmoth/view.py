@@ -20,9 +20,6 @@ import numpy as np
 from .animate import FIELDS, tracks_from_result
 from .scene import SceneError
 
-FIELD_LABELS = {"torsion": "torsion torque Lambda_s", "bending_n": "bending torque Lambda_n",
-                "bending_a": "bending torque Lambda_a"}  # fmt: skip
-
 
 def _b64(a) -> str:
     return base64.b64encode(np.ascontiguousarray(a, dtype="<f4").tobytes()).decode("ascii")
@@ -49,8 +46,13 @@ def page_data(res, instances=None, max_frames: int = 400, chord_points: int = 5,
     inst = [int(i) for i in np.asarray(res.node_instances)]
     ks = [inst.index(int(i)) for i in instances] if instances is not None else list(range(len(inst)))
     span = float(res.scene["wing.span"])
-    lam = res.node_lambda[idx][:, ks]  # [F, K, 2, N, 6]
-    fields = {name: np.moveaxis(lam[..., comp], 1, 0) for name, (comp, _) in FIELDS.items()}  # [K, F, 2, N]
+    shown = {name: fd for name, fd in FIELDS.items() if getattr(res, fd.source, None) is not None}
+    if field not in shown:
+        raise SceneError(f"field {field!r}: the result has no {FIELDS[field].source} (re-run it)")
+    fields = {  # [K, F, 2, N] in display units
+        name: np.moveaxis(getattr(res, fd.source)[idx][:, ks][..., fd.component], 1, 0) * fd.scale
+        for name, fd in shown.items()
+    }
     lift_t = res.time[:, inst[ks[0]]] * 1e3
     return {
         "title": f"warpmoth: {res.scene.name}",
@@ -67,7 +69,8 @@ def page_data(res, instances=None, max_frames: int = 400, chord_points: int = 5,
         "position": _b64(np.stack([t.position for t in tracks])),
         "rotation": _b64(np.stack([t.rotation.reshape(-1, 9) for t in tracks])),
         "fields": {k: _b64(v) for k, v in fields.items()},
-        "field_labels": FIELD_LABELS,
+        "field_labels": {k: FIELDS[k].text for k in fields},
+        "field_units": {k: FIELDS[k].unit for k in fields},
         "ranges": {k: float(np.abs(v).max()) or 1.0 for k, v in fields.items()},
         "default_field": field,
         "cmap": _colormap(np.linspace(-1, 1, 33), -1, 1).round(4).tolist(),

@@ -113,9 +113,9 @@
       stops.push(`rgb(${rgb.join(",")}) ${i * 10}%`);
     }
     $("cbar").style.background = `linear-gradient(to bottom, ${stops.join(",")})`;
-    $("cmax").textContent = (s * 1e3).toPrecision(3);
-    $("cmin").textContent = (-s * 1e3).toPrecision(3);
-    $("cbar-title").textContent = D.field_labels[field.value] + " (mN m)";
+    $("cmax").textContent = s.toPrecision(3); // fields are in display units (D.field_units)
+    $("cmin").textContent = (-s).toPrecision(3);
+    $("cbar-title").textContent = D.field_labels[field.value] + " (" + D.field_units[field.value] + ")";
   }
 
   function setFrame(i) {
