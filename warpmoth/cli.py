@@ -432,21 +432,41 @@ if click is not None:
         help="initial wing colouring (the page switches between all of them)",
     )
     @click.option("--no-serve", is_flag=True, help="only write the page")
-    def view(run_dir, out, port, host, instances, max_frames, field, no_serve):
+    @click.option(
+        "--periods", default=1.0, show_default=True, help="scan store: flapping periods of a clicked design's run"
+    )
+    def view(run_dir, out, port, host, instances, max_frames, field, no_serve, periods):
         """Write a self-contained HTML player of RUN_DIR (a `warpmoth run` folder with node data: run with --video or
         --usd) and serve it on a local port: play/pause, time slider, speed, instance picker, field colouring, and a
-        lift plot with a cursor.  three.js is inlined in the page (vendored in the package): no network needed."""
+        lift plot with a cursor.  three.js is inlined in the page (vendored in the package): no network needed.
+
+        RUN_DIR may be a scan store (warpmoth scan --out): the page shows a chosen metric over two chosen parameters;
+        a click on a design simulates it (a short run, --periods) and plays it in the 3-D player."""
         from .view import serve, write_viewer
 
-        try:
-            inst = None if instances is None else [int(v) for v in instances.split(",") if v.strip()]
-        except ValueError:
-            raise SceneError(f"--instances {instances!r}: a comma list of integers") from None
-        page = write_viewer(run_dir, out, instances=inst, max_frames=max_frames, field=field)
-        click.echo(f"wrote {page}")
-        if no_serve:
-            return
-        server = serve(page.parent, port=port, host=host)
+        p = Path(run_dir)
+        if (
+            p.is_dir()
+            and not (p / "trajectory.npz").exists()
+            and any((p / n).exists() for n in (".zgroup", "zarr.json"))
+        ):
+            from .scanview import DesignRunner, serve_scan, write_scan_viewer
+
+            page = write_scan_viewer(p, out)
+            click.echo(f"wrote {page}")
+            if no_serve:
+                return
+            server = serve_scan(page, DesignRunner(p, periods=periods, max_frames=min(max_frames, 120)), port, host)
+        else:
+            try:
+                inst = None if instances is None else [int(v) for v in instances.split(",") if v.strip()]
+            except ValueError:
+                raise SceneError(f"--instances {instances!r}: a comma list of integers") from None
+            page = write_viewer(run_dir, out, instances=inst, max_frames=max_frames, field=field)
+            click.echo(f"wrote {page}")
+            if no_serve:
+                return
+            server = serve(page.parent, port=port, host=host)
         click.echo(f"serving http://{host}:{server.server_address[1]}/{page.name}  (Ctrl-C to stop)")
         sys.stdout.flush()
         try:
