@@ -112,6 +112,19 @@ def test_node_aero_integrates_to_the_recorded_aero_force(tmp_path):
     assert np.abs(a[..., 1]).max() > 10 * np.abs(a[..., 0]).max()
 
 
+def test_node_recording_leaves_every_other_array_bitwise_equal():
+    # node_aero is one more field written by the observation sweep: the runs with and without node data (and without
+    # the Lambda field on the host) give the same bytes in every array they share
+    sc = warpmoth.load_scene("hawkmoth", SMALL)
+    params = {"kinematics.flap.amplitude_deg": [45.0, 70.0]}
+    a = warpmoth.Simulator(sc, batch=2, params=params).run(periods=0.25, snapshots=[3], record_nodes=[0, 1])
+    b = warpmoth.Simulator(sc, batch=2, params=params).run(periods=0.25, snapshots=[3])
+    A, B = a.arrays(), b.arrays()
+    assert set(A) - set(B) == set(NODE_ARRAYS) and set(B) <= set(A)
+    for k, v in B.items():
+        assert np.asarray(v).tobytes() == np.asarray(A[k]).tobytes(), k
+
+
 def test_animate_aero_normal_field(small_result, tmp_path):
     info = animate(small_result, tmp_path / "a.gif", field="aero_normal", slowmo=10, size=(320, 180))
     assert info["colour_bar"].endswith("(N/m)") and "f_n" in info["colour_bar"]

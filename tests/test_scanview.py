@@ -6,13 +6,16 @@ import json
 import re
 import subprocess
 import sys
+import urllib.error
 import urllib.request
 
 import numpy as np
 import pytest
 
+from warpmoth.cli import main
 from warpmoth.scan import ScanSpec, run_scan
 from warpmoth.scanview import DesignRunner, scan_page_data, write_scan_viewer
+from warpmoth.scene import SceneError
 
 pytest.importorskip("xarray")
 pytest.importorskip("zarr")
@@ -46,8 +49,16 @@ def test_scan_page_and_design_runs(store):
     assert j["instances"] == ["design 4"] and j["nodes"] == 6 and "aero_normal" in j["fields"]
     assert f"phase_deg = {d['parameters'][PHASE][4]:.4g}" in j["title"]
     assert runner.data(4) is j  # cached
-    with pytest.raises(Exception, match="design 6"):
+    with pytest.raises(SceneError, match="design 6"):
         runner.data(6)
+
+
+def test_cli_view_of_a_scan_store_no_serve(store, tmp_path, capsys):
+    out = tmp_path / "scan.html"
+    assert main(["view", str(store), "--out", str(out), "--no-serve"]) in (None, 0)
+    assert "wrote" in capsys.readouterr().out and '"designs": 6' in out.read_text()
+    assert main(["view", str(store), "--out", str(tmp_path / "scan.png"), "--no-serve"]) == 2
+    assert "extension must be .html" in capsys.readouterr().err
 
 
 def test_scan_viewer_in_chromium(store):
@@ -72,6 +83,8 @@ def test_scan_viewer_in_chromium(store):
         base = url.rsplit("/", 1)[0]
         with urllib.request.urlopen(f"{base}/design/1.json", timeout=120) as r:  # the endpoint answers the JSON
             assert json.load(r)["frames"] >= 2
+        with pytest.raises(urllib.error.HTTPError, match="404"):  # no such design
+            urllib.request.urlopen(f"{base}/design/99.json", timeout=30)
         problems = []
         with pw.sync_playwright() as p:
             browser = p.chromium.launch(
