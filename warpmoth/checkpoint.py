@@ -111,6 +111,10 @@ class RunCheckpoint:
         self.meta_path.unlink(missing_ok=True)
         for f in self.path.glob("chunk_*.npz"):
             f.unlink()
+        # temporaries of a write that was killed half-way (warpmoth._io.atomic_write: .<name>.<random>.tmp)
+        for pattern in (".chunk_*.npz.*.tmp", ".meta.json.*.tmp"):
+            for f in self.path.glob(pattern):
+                f.unlink()
         try:
             self.path.rmdir()
         except OSError:

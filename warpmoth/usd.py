@@ -381,7 +381,10 @@ def preview_figure(path, frame: float, elev: float = 25.0, azim: float = -60.0):
         plt.close(fig)
         raise SceneError(f"preview: the stage '{path}' has no meshes to draw")
     allp = np.concatenate(allp)
-    c, r = allp.mean(0), (allp.max(0) - allp.min(0)).max() / 2
+    if not np.isfinite(allp).all():
+        plt.close(fig)
+        raise SceneError(f"preview: the stage '{path}' has non-finite points at time code {frame:g}")
+    c, r = allp.mean(0), max(float((allp.max(0) - allp.min(0)).max()) / 2, 1e-6)
     ax.set_xlim(c[0] - r, c[0] + r), ax.set_ylim(c[1] - r, c[1] + r), ax.set_zlim(c[2] - r, c[2] + r)
     ax.set_xlabel("x (m)"), ax.set_ylabel("y (m)"), ax.set_zlabel("z (m)")
     ax.view_init(elev=elev, azim=azim)
