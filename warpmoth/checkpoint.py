@@ -103,36 +103,29 @@ class RunCheckpoint:
         self.bytes_written.append(len(data) + len(meta))
 
     def remove(self):
-        """Delete the checkpoint (its own files only)."""
-        if not self.path.exists():
+        """Delete the checkpoint: its index, chunk files and the temporaries of a write killed half-way
+        (warpmoth._io.atomic_write: ``.<name>.<random>.tmp``) -- whatever run they belong to, and nothing else; the
+        folder itself goes when that leaves it empty."""
+        self.chunks = []
+        if not self.path.is_dir():
             return
-        for c in self.chunks:
-            (self.path / c["file"]).unlink(missing_ok=True)
-        self.meta_path.unlink(missing_ok=True)
-        for f in self.path.glob("chunk_*.npz"):
-            f.unlink()
-        # temporaries of a write that was killed half-way (warpmoth._io.atomic_write: .<name>.<random>.tmp)
-        for pattern in (".chunk_*.npz.*.tmp", ".meta.json.*.tmp"):
+        for pattern in ("meta.json", "chunk_*.npz", ".chunk_*.npz.*.tmp", ".meta.json.*.tmp"):
             for f in self.path.glob(pattern):
                 f.unlink()
         try:
             self.path.rmdir()
-        except OSError:
+        except OSError:  # something else is in the folder: leave it
             pass
 
-    def remove_folder(self):
-        """Delete a checkpoint folder whatever run it belongs to (its chunk files and index only)."""
-        try:
-            self.chunks = json.loads(self.meta_path.read_text())["chunks"]
-        except Exception:
-            self.chunks = []
-        self.remove()
-
     def move_aside(self) -> Path:
-        """Rename a damaged checkpoint out of the way (``<name>.bad-<time>``) and return the new path."""
+        """Rename a damaged checkpoint out of the way (``<name>.bad-<time>``, never over an existing path) and return
+        the new path."""
         import time
 
-        dest = self.path.with_name(f"{self.path.name}.bad-{time.strftime('%Y%m%d-%H%M%S')}")
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        dest, k = self.path.with_name(f"{self.path.name}.bad-{stamp}"), 1
+        while dest.exists() or dest.is_symlink():
+            dest, k = self.path.with_name(f"{self.path.name}.bad-{stamp}-{k}"), k + 1
         os.replace(self.path, dest)
         self.chunks = []
         return dest

@@ -216,7 +216,7 @@ if click is not None:
         if restart:
             for p in (ck, ck_t):
                 if p.exists():
-                    RunCheckpoint(p, "").remove_folder()
+                    RunCheckpoint(p, "").remove()
                     click.echo(f"--restart: removed {p}", err=True)
         kw = dict(periods=periods, record_every=record_every, keep_checkpoint=True)
         current = sim
@@ -254,7 +254,7 @@ if click is not None:
             info = animate(res, video, field=video_field, view=video_view, slowmo=slowmo)
             click.echo(f"wrote {video} ({info['frames']} frames, {info['frames_per_second']:.0f} frames/s)")
         for p in (ck, ck_t):
-            RunCheckpoint(p, "").remove_folder()
+            RunCheckpoint(p, "").remove()
 
 
 def _run_resumable(sim, ck: Path, **kw):
@@ -267,12 +267,7 @@ def _run_resumable(sim, ck: Path, **kw):
     except CheckpointError as e:
         if not e.corrupt:
             raise SceneError(f"{e}; or rerun with --restart to discard it") from None
-        stamp = time.strftime("%Y%m%d-%H%M%S")
-        bad = ck.with_name(f"{ck.name}.bad-{stamp}")
-        k = 1
-        while bad.exists() or bad.is_symlink():
-            bad, k = ck.with_name(f"{ck.name}.bad-{stamp}-{k}"), k + 1
-        os.replace(ck, bad)
+        bad = RunCheckpoint(ck, "").move_aside()
         click.echo(f"warpmoth: warning: {e}: moved it to {bad} and starting over", err=True)
         res = sim.run(checkpoint=ck, **kw)
     step = getattr(sim, "resumed_from_step", None)

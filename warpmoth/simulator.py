@@ -15,7 +15,6 @@ import hashlib
 import json
 import math
 import os
-import shutil
 import sys
 import time as _time
 from dataclasses import dataclass
@@ -545,8 +544,8 @@ class Simulator:
         ck = None
         if checkpoint is not None:
             ck = RunCheckpoint(checkpoint, self._run_key(periods, record_every, sorted(snap), record_nodes, initial))
-            if restart and ck.path.exists():
-                shutil.rmtree(ck.path)
+            if restart:
+                ck.remove()  # its own files only (a user's files in that folder stay)
             elif ck.exists():
                 for chunk in ck.load():
                     rec.extend({k[4:]: v for k, v in chunk.items() if k.startswith("rec:")})
