@@ -747,3 +747,28 @@ def test_internal_wrench_vanishes_at_the_free_tip_at_third_order(hawkmoth):
         errs.append(np.abs(tip).max() / np.abs(lam).max())
     ratios = np.array(errs[:-1]) / np.array(errs[1:])
     assert errs[-1] < 1e-3 and np.all((ratios > 6.0) & (ratios < 10.0)), (errs, ratios)
+
+
+def test_metrics_of_a_result_without_the_accumulator_equal_the_device_ones(hawkmoth, tmp_path):
+    """A Result loaded from a file without ``metric:*`` entries (older files) forms the accumulator's sums from its
+    records on the host: every metric equals the device accumulator's (record_every not dividing the period, a batch
+    of two designs, root pitch so that all actuation parts count)."""
+    sc = hawkmoth.with_overrides(
+        {"numerics.nodes": 8, "numerics.steps_per_period": 40, "kinematics.pitch.amplitude_deg": 10.0}
+    )
+    r = warpmoth.Simulator(sc, batch=2, params={"wing.span": [0.05, 0.06]}).run(periods=3, record_every=3)
+    r.save_npz(tmp_path / "trajectory.npz")
+    d = dict(np.load(tmp_path / "trajectory.npz"))
+    np.savez(tmp_path / "old.npz", **{k: v for k, v in d.items() if not k.startswith("metric:")})
+    old = warpmoth.Result.load(tmp_path / "old.npz")
+    assert not old.metrics
+    s_old, s_new = old.aero_summary(squeeze=False), r.aero_summary(squeeze=False)
+    for k in (
+        "mean_lift_N",
+        "lift_to_weight",
+        "mean_horizontal_force_N",
+        "mean_aerodynamic_power_W",
+        "mean_mechanical_power_W",
+        "lift_per_power_N_per_W",
+    ):
+        np.testing.assert_allclose(s_old[k], s_new[k], rtol=1e-12, err_msg=k)

@@ -510,20 +510,34 @@ class Result:
         return out
 
     def _metrics_from_records(self, weight) -> dict[str, np.ndarray]:
-        """The metrics' period means from the records on the host (a Result built without the device accumulator):
-        the same quadrature as the accumulator (:func:`period_weights_from_steps`)."""
-        lift = self.period_mean(self.lift)
-        mech = self.period_mean(self.joint_power.sum(-1))
-        fxy = self.period_mean(self.aero_force[..., :2].sum(axis=(2, 3)))
-        return {
-            "mean_lift_N": lift,
-            "lift_to_weight": lift / np.where(weight > 0, weight, np.nan),
-            "mean_horizontal_force_N": np.linalg.norm(fxy, axis=-1),
-            "mean_horizontal_force_xy_N": fxy,
-            "mean_aerodynamic_power_W": -self.period_mean(self.aero_power.sum(-1)),
-            "mean_mechanical_power_W": mech,
-            "lift_per_power_N_per_W": lift / np.where(mech != 0, mech, np.nan),
+        """The metrics of a Result built without the device accumulator (e.g. loaded from an older file): the
+        accumulator's sums formed on the host from the records with the same quadrature weights
+        (:func:`period_weights_from_steps`), then the one definition of :func:`warpmoth.metrics.metrics_from_sums`."""
+        from .metrics import metrics_from_sums
+
+        w = self.period_weights()
+        Fxy = self.aero_force[..., :2].sum(axis=(2, 3))
+        peak = (
+            self.peak_internal_torque
+            if self.peak_internal_torque is not None
+            else np.full((len(self.status), 3), np.nan)
+        )
+        sums = {
+            "weight": w.sum(0),
+            "lift": (w * self.lift).sum(0),
+            "force_x": (w * Fxy[..., 0]).sum(0),
+            "force_y": (w * Fxy[..., 1]).sum(0),
+            "power_air_to_wings": (w * self.aero_power.sum(-1)).sum(0),
+            "power_mechanical": (w * self.joint_power.sum(-1)).sum(0),
+            "peak_flapping_torque": np.abs(self.joint_torque).max(axis=(0, 2)),
+            "peak_torsion_torque": peak[:, 0],
         }
+        first = {"p": self.position[0], "q": self.quaternion[0]}
+        last = {"p": self.position[-1], "q": self.quaternion[-1]}
+        m = metrics_from_sums(sums, weight, first, last)
+        for v in m.values():  # a diverged instance has no metrics (as Simulator.run)
+            v[self.status != 0] = np.nan
+        return m
 
     def summary(self, squeeze: bool = True) -> dict[str, Any]:
         """Key scalar results per instance, with units in the key names (and in :data:`SUMMARY_UNITS`).
