@@ -76,6 +76,22 @@ def test_passive_wings_device_equals_cpu_reference(device):
     assert max(rel.values()) <= 1e-11, rel
 
 
+def test_dropped_simulator_memory_is_reclaimed(device):
+    """A process that made and dropped a large Simulator gets the next one: the resource check returns what Warp's
+    memory pool keeps of the freed buffers before refusing (the driver counts pool-cached memory as used)."""
+    if not device.startswith("cuda"):
+        pytest.skip("device memory is a CUDA notion")
+    from warpmoth import resources
+
+    sc = warpmoth.load_scene("hawkmoth", {"numerics.nodes": 8})
+    per = resources.layout(sc, device).device
+    B = int(0.6 * resources.device_free(device) / per)
+    sim = warpmoth.Simulator(sc, batch=B, device=device)
+    del sim
+    print(f"after dropping B = {B}: {resources.device_free(device) / 1e9:.1f} GB free before reclaiming")
+    warpmoth.Simulator(sc, batch=B, device=device)  # refused without the reclaim
+
+
 def test_stored_passive_reference_is_current():
     ref = dict(np.load(REF_PASSIVE))
     try:

@@ -76,13 +76,29 @@ def host_available() -> int:
     return max(int(avail), 0)
 
 
-def device_free(device) -> int | None:
-    """Free memory of a CUDA device in bytes; None for the CPU (its buffers are host memory)."""
+def device_free(device, reclaim: bool = False) -> int | None:
+    """Free memory of a CUDA device in bytes; None for the CPU (its buffers are host memory).
+
+    ``reclaim``: first collect unreachable Simulators and return what Warp's memory pool keeps of their freed
+    buffers to the driver (release threshold 0 for one synchronize), since the driver counts pool-cached memory
+    as used: without it a process that made and dropped a large Simulator is refused the next one."""
     if not str(device).startswith("cuda"):
         return None
     import warp as wp
 
-    return int(wp.get_device(device).free_memory)
+    d = wp.get_device(device)
+    if reclaim:
+        import gc
+
+        gc.collect()
+        if wp.is_mempool_enabled(d):
+            keep = wp.get_mempool_release_threshold(d)
+            wp.set_mempool_release_threshold(d, 0)
+            wp.synchronize_device(d)
+            wp.set_mempool_release_threshold(d, keep)
+        else:
+            wp.synchronize_device(d)
+    return int(d.free_memory)
 
 
 def wp_nbytes(obj, seen: set | None = None) -> int:
@@ -194,6 +210,8 @@ def check_simulator(scene, batch: int, device: str):
     batch = min(int(batch), 1 << 62)  # the estimate of a 400-digit batch is a float
     dev_need = lay.device * batch
     free = device_free(device)
+    if free is not None and dev_need > free:
+        free = device_free(device, reclaim=True)
     hint = "use a smaller batch"
     if free is not None and dev_need > free:
         raise ResourceError(
