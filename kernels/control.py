@@ -363,13 +363,13 @@ def hover_kernels(S):
         moment: wp.array(dtype=vec3),
         com: wp.array(dtype=vec3),
     ):
-        """Weighted sums of the support's wrench on the thorax (world axes, moment about the world origin) and of
-        the centre of mass (world): their period means with the quadrature weights."""
+        """Weighted sums of the support's wrench on the thorax (world axes, moment about the moth's instantaneous
+        centre of mass c(t)) and of c(t) (world): their period means with the quadrature weights."""
         b = wp.tid()
         R = sp.quat_to_rot(state.q[b])
         W = obs.tether_wrench[b]
         f = R * sp.lin(W)
-        m = R * sp.ang(W) + wp.cross(state.p[b], f)
+        m = R * sp.ang(W) + wp.cross(state.p[b] - obs.com[b], f)
         force[b] = force[b] + weight * f
         moment[b] = moment[b] + weight * m
         com[b] = com[b] + weight * obs.com[b]

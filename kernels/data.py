@@ -261,7 +261,8 @@ def device_types(S):
             "force_x": a1(dtype=S),
             "force_y": a1(dtype=S),
             "power_air_to_wings": a1(dtype=S),
-            "power_mechanical": a1(dtype=S),  # weighted sums
+            "power_mechanical": a1(dtype=S),
+            "pitching_moment": a1(dtype=S),  # weighted sums
             "peak_flapping_torque": a1(dtype=S),
             "peak_torsion_torque": a1(dtype=S),  # running maxima
             "peak_bending_n_torque": a1(dtype=S),

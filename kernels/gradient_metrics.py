@@ -15,7 +15,7 @@ from .data import device_types
 from .metrics import metrics
 from .spatial import kernel_module, spatial
 
-SUM_FIELDS = ("lift", "force_x", "force_y", "power_air_to_wings", "power_mechanical")
+SUM_FIELDS = ("lift", "force_x", "force_y", "power_air_to_wings", "power_mechanical", "pitching_moment")
 
 
 @functools.lru_cache(maxsize=None)
@@ -54,10 +54,11 @@ def gradient_metrics(S):
         # output (atomic adds)
         acc: Sums,
     ):
-        """acc += w (lift, F_x, F_y, P_air_to_wings, P_mech) at one record."""
+        """acc += w (lift, F_x, F_y, P_air_to_wings, P_mech, pitching moment) at one record."""
         b = wp.tid()
         R_o = sp.quat_to_rot(state.q[b])
         F = vec3(zero, zero, zero)
+        M = vec3(zero, zero, zero)
         p_air = zero
         p_mech = zero
         for w in range(2):
@@ -67,10 +68,15 @@ def gradient_metrics(S):
                 lam.power_added_mass[b, w], obs.joint_torque[b, w], obs.joint_rate[b, w], lam.power_strain[b, w],
                 lam.power_pitch[b, w], F, p_air, p_mech,
             )  # fmt: skip
+            M = met.add_wing_moment(
+                R_o, state.p[b], obs.joint_R[b, w], obs.joint_P[b, w], sweep.aero_stationary[b, w],
+                sweep.aero_rotational[b, w], lam.added_mass_wrench[b, w], M,
+            )  # fmt: skip
         wp.atomic_add(acc.lift, b, weight * F[2])
         wp.atomic_add(acc.force_x, b, weight * F[0])
         wp.atomic_add(acc.force_y, b, weight * F[1])
         wp.atomic_add(acc.power_air_to_wings, b, weight * p_air)
         wp.atomic_add(acc.power_mechanical, b, weight * p_mech)
+        wp.atomic_add(acc.pitching_moment, b, weight * met.pitching_moment(M, F, obs.com[b]))
 
     return types.SimpleNamespace(accumulate_sums=accumulate_sums, Sums=Sums)

@@ -1,7 +1,7 @@
 """Device-side accumulation of scan metrics at the recorded steps (no host copy per record).
 
 One thread per instance: adds w_k x_k for the period means (lift, horizontal force, aerodynamic and mechanical
-power; w_k = the quadrature weight of record k) and keeps running maxima of |tau_j| and |Lambda_s|.
+power, pitching moment about the centre of mass; w_k = the quadrature weight of record k) and keeps running maxima of |tau_j| and |Lambda_s|.
 Diagnostics only (accumulates in place; not part of the differentiable step).
 """
 
@@ -51,6 +51,23 @@ def metrics(S):
         f_j = sp.lin(f_stat) + sp.lin(f_rot) + sp.lin(f_add)
         return F + R_o * (joint_R * f_j), p_air + p_stat + p_rot + p_add, p_mech + tau * rate + p_strain + p_pitch
 
+    @wp.func
+    def add_wing_moment(
+        R_o: sp.mat33, p_o: vec3, joint_R: sp.mat33, joint_P: vec3, f_stat: sp.vec6, f_rot: sp.vec6, f_add: sp.vec6,
+        M: vec3,
+    ):  # fmt: skip
+        """Adds one wing's aerodynamic moment about the world origin, world axes: its wrench (stationary + rotational
+        + added mass) in frame j about the joint, moved to the thorax frame (Ad*_{g_j^-1}, eq 11) and to the world
+        (Ad*_{g_o^-1})."""
+        f_o = sp.wrench_to_parent(joint_R, joint_P, f_stat + f_rot + f_add)
+        return M + sp.ang(sp.wrench_to_parent(R_o, p_o, f_o))
+
+    @wp.func
+    def pitching_moment(M: vec3, F: vec3, com: vec3) -> S:
+        """Nose-up aerodynamic pitching moment about the centre of mass: -(M_O - c x F) . e_y (world y is the
+        thorax's left at the reference attitude, so a moment about -y raises the nose, x forward)."""
+        return -(M - wp.cross(com, F))[1]
+
     @wp.kernel(module=MOD)
     def accumulate_metrics(
         # model
@@ -64,10 +81,12 @@ def metrics(S):
         # output (accumulated in place: diagnostics, not part of the differentiable step)
         acc: MetricSums,
     ):
-        """acc += w (1, lift, F_x, F_y, P_air_to_wings, P_mech); running maxima of |tau_j|, |Lambda_s, n, a|."""
+        """acc += w (1, lift, F_x, F_y, P_air_to_wings, P_mech, pitching moment); running maxima of |tau_j|,
+        |Lambda_s, n, a|."""
         b = wp.tid()
         R_o = sp.quat_to_rot(state.q[b])
         F = vec3(zero, zero, zero)
+        M = vec3(zero, zero, zero)
         p_air = zero
         p_mech = zero
         tau = zero
@@ -81,6 +100,10 @@ def metrics(S):
                 lam.power_added_mass[b, w], obs.joint_torque[b, w], obs.joint_rate[b, w], lam.power_strain[b, w],
                 lam.power_pitch[b, w], F, p_air, p_mech,
             )  # fmt: skip
+            M = add_wing_moment(
+                R_o, state.p[b], obs.joint_R[b, w], obs.joint_P[b, w], sweep.aero_stationary[b, w],
+                sweep.aero_rotational[b, w], lam.added_mass_wrench[b, w], M,
+            )  # fmt: skip
             tau = max_keep_nonfinite(tau, wp.abs(obs.joint_torque[b, w]))
             for i in range(model.nodes):
                 L6 = lam.field[b, w, i]
@@ -93,9 +116,15 @@ def metrics(S):
         acc.force_y[b] = acc.force_y[b] + weight * F[1]
         acc.power_air_to_wings[b] = acc.power_air_to_wings[b] + weight * p_air
         acc.power_mechanical[b] = acc.power_mechanical[b] + weight * p_mech
+        acc.pitching_moment[b] = acc.pitching_moment[b] + weight * pitching_moment(M, F, obs.com[b])
         acc.peak_flapping_torque[b] = max_keep_nonfinite(acc.peak_flapping_torque[b], tau)
         acc.peak_torsion_torque[b] = max_keep_nonfinite(acc.peak_torsion_torque[b], lam_s)
         acc.peak_bending_n_torque[b] = max_keep_nonfinite(acc.peak_bending_n_torque[b], lam_n)
         acc.peak_bending_a_torque[b] = max_keep_nonfinite(acc.peak_bending_a_torque[b], lam_a)
 
-    return types.SimpleNamespace(accumulate_metrics=accumulate_metrics, add_wing_terms=add_wing_terms)
+    return types.SimpleNamespace(
+        accumulate_metrics=accumulate_metrics,
+        add_wing_terms=add_wing_terms,
+        add_wing_moment=add_wing_moment,
+        pitching_moment=pitching_moment,
+    )

@@ -20,7 +20,7 @@ def _scene(hawkmoth):
 
 def host_residual(res, span) -> np.ndarray:
     """[B, 6] support wrench means over the first period from the records (trapezoid, every step recorded): world
-    axes, moment about the mean centre of mass; / W and / (W span)."""
+    axes, moment about the instantaneous centre of mass; / W and / (W span)."""
     t = res.time[:, 0]
     T = 1.0 / res.scene["kinematics.flap.frequency"]
     k = np.searchsorted(t, T * (1 - 1e-12)) + 1
@@ -34,9 +34,8 @@ def host_residual(res, span) -> np.ndarray:
 
     R = np.stack([[quat_to_matrix(qq) for qq in qb] for qb in q])  # [T, B, 3, 3]
     f = np.einsum("tbij,tbj->tbi", R, res.tether_wrench[:k, :, :3])
-    m = np.einsum("tbij,tbj->tbi", R, res.tether_wrench[:k, :, 3:]) + np.cross(res.position[:k], f)
-    F, MO, c = (np.einsum("t,tb...->b...", w, a) for a in (f, m, res.com[:k]))
-    Mc = MO - np.cross(c, F)
+    m = np.einsum("tbij,tbj->tbi", R, res.tether_wrench[:k, :, 3:]) + np.cross(res.position[:k] - res.com[:k], f)
+    F, Mc = (np.einsum("t,tb...->b...", w, a) for a in (f, m))
     W = np.broadcast_to(res.total_mass, F.shape[:1]) * 9.81
     span = np.broadcast_to(span, F.shape[:1])
     return np.concatenate([F / W[:, None], Mc / (W * span)[:, None]], axis=1)
@@ -90,3 +89,26 @@ def test_a_design_that_cannot_hover_says_why(hawkmoth):
     assert tr.values[0, 0] == 30.0 and tr.iterations[0] <= 3  # stops once pinned at the bound (no damping to 1e8)
     # the reported lift share equals 1 - fz
     assert tr.lift_to_weight[0] == pytest.approx(1 - tr.residual[0, 2], rel=1e-6)
+
+
+def test_support_moment_balances_the_pitching_moment_metric(hawkmoth):
+    """Angular momentum about the centre of mass over a period of the held, periodic moth: the mean support moment
+    about c(t) (from the tether wrench of the thorax solve) equals the metric mean_pitching_moment_Nm (from the
+    wings' aerodynamic wrenches; gravity has no moment about c(t)).  A sign, a frame or a reference-point error in
+    either side breaks it; three designs whose moment changes sign."""
+    from warpmoth.trim import SupportProbe
+
+    sc = _scene(hawkmoth).with_overrides({"thorax.mode": "tethered", "numerics.steps_per_period": 200})
+    offsets = np.array([-20.0, 0.0, 20.0])
+    sim = warpmoth.Simulator(sc, batch=3, params={"kinematics.flap.offset_deg": offsets})
+    out = SupportProbe(sim).run()
+    my = out["moment_com"][:, 1]
+    pitch = out["pitching_moment_Nm"]
+    assert np.sign(pitch[0]) != np.sign(pitch[2]), pitch  # the offset moves the centre of lift fore and aft
+    np.testing.assert_allclose(my, pitch, rtol=1e-6, atol=1e-6 * np.abs(pitch).max())
+    # the metric of a plain run over its periods after the first (periodic: the same mean)
+    print("support vs metric:", np.abs(my - pitch).max() / np.abs(pitch).max())
+    # the metric of a plain run over its periods after the first (periodic: the same mean, up to its quadrature:
+    # Simpson's weights, less accurate than the probe's trapezoid on a periodic integrand)
+    res = sim.run(periods=2, record_every=1)
+    np.testing.assert_allclose(res.metrics["mean_pitching_moment_Nm"], pitch, rtol=2e-5)

@@ -82,6 +82,7 @@ GRADIENT_METRICS = (
     "mean_aerodynamic_power_W",
     "mean_mechanical_power_W",
     "lift_per_power_N_per_W",
+    "mean_pitching_moment_Nm",
 )
 
 _DEG = math.pi / 180.0
@@ -614,6 +615,8 @@ class GradientEngine:
             return {"power_mechanical": np.full(self.B, 1.0 / W)}
         if metric == "lift_per_power_N_per_W":
             return {"lift": 1.0 / (W * mech), "power_mechanical": -lift / (W * mech * mech)}
+        if metric == "mean_pitching_moment_Nm":
+            return {"pitching_moment": np.full(self.B, 1.0 / W)}
         if metric == "mean_horizontal_force_N":
             fx, fy = s["force_x"] / W, s["force_y"] / W
             h = np.hypot(fx, fy)

@@ -15,6 +15,10 @@ METRICS: dict[str, tuple[str, str]] = {
     "mean_aerodynamic_power_W": ("mean power given to the air (positive when the air takes energy)", "W"),
     "mean_mechanical_power_W": ("mean actuation power: flapping joints + strain field + root pitch", "W"),
     "lift_per_power_N_per_W": ("mean lift / mean mechanical power", "N/W"),
+    "mean_pitching_moment_Nm": (
+        "mean nose-up aerodynamic moment of both wings about the moth's centre of mass (about world -y)",
+        "N m",
+    ),
     "peak_flapping_torque_Nm": ("max |tau_j| over the records and both wings", "N m"),
     "peak_torsion_torque_Nm": ("max |Lambda_s| over the records, the span and both wings", "N m"),
     "displacement_m": ("norm of the thorax displacement over the run", "m"),
@@ -44,6 +48,8 @@ def metrics_from_sums(sums: dict[str, np.ndarray], weight_N: np.ndarray, first: 
         "mean_aerodynamic_power_W": -s["power_air_to_wings"] / wsum,
         "mean_mechanical_power_W": mech,
         "lift_per_power_N_per_W": lift / _nan_where(mech, mech != 0),
+        # NaN where the sums lack it (a Result of an older file: its records carry no aerodynamic moments)
+        "mean_pitching_moment_Nm": s["pitching_moment"] / wsum if "pitching_moment" in s else np.full_like(wsum, np.nan),
         "peak_flapping_torque_Nm": s["peak_flapping_torque"],
         "peak_torsion_torque_Nm": s["peak_torsion_torque"],
         "displacement_m": np.linalg.norm(last["p"].astype(np.float64) - first["p"].astype(np.float64), axis=-1),

@@ -189,6 +189,7 @@ SUMMARY_UNITS: dict[str, str] = {
     "lift_per_power_N_per_W": "N/W",
     "mean_aerodynamic_power_W": "W",
     "mean_mechanical_power_W": "W",
+    "mean_pitching_moment_Nm": "N m",
     "mean_flapping_power_W": "W",
     "mean_positive_mechanical_power_W": "W",
     "instances": "1",
@@ -519,6 +520,7 @@ class Result:
             "mean_aerodynamic_power_W": one(m["mean_aerodynamic_power_W"]),
             "mean_mechanical_power_W": one(m["mean_mechanical_power_W"]),
             "lift_per_power_N_per_W": one(m["lift_per_power_N_per_W"]),
+            "mean_pitching_moment_Nm": one(m["mean_pitching_moment_Nm"]),
             "mean_flapping_power_W": one(self.period_mean(self.joint_power[..., 0])),
             "mean_positive_mechanical_power_W": one(self.period_mean(np.maximum(self.joint_power.sum(-1), 0))),
         }

@@ -2,12 +2,15 @@
 on a held moth vanishes, batched over many designs, with Jacobians from batched finite differences.
 
 Residual.  The thorax is held fixed (``thorax.mode = "tethered"``) at its initial attitude.  Over one flapping
-period (tethered, the motion is exactly periodic from t = 0), let F, M_O be the period means of the wrench the
-support exerts on the thorax, in world axes, M_O about the world origin, and c the period-mean centre of mass.  The
-balance of momentum (dH/dt = support + air + gravity, whose period mean is zero) makes (F, M_O) minus the mean
-aerodynamic and gravity wrench; the moth hovers on average where the support carries nothing:
+period (tethered, the motion is exactly periodic from t = 0), let F, M_c be the period means of the wrench the
+support exerts on the thorax, in world axes, M_c about the moth's instantaneous centre of mass c(t).  The balances
+of momentum and of angular momentum about the centre of mass (dH/dt = support + air + gravity, dH_c/dt = support +
+air moments about c(t), gravity having none; both period means vanish) make (F, M_c) minus the mean aerodynamic and
+gravity force and minus the mean aerodynamic moment about c(t): M_c,y = the metric ``mean_pitching_moment_Nm``
+(nose-up, about -y) of the air, computed from the wings' aerodynamic wrenches (test_trim.py checks the balance).  The
+moth hovers on average where the support carries nothing:
 
-    r = (F_x, F_y, F_z) / W  and  (M_c,x, M_c,y, M_c,z) / (W l),   M_c = M_O - c x F,   W = m_total |g|, l = span,
+    r = (F_x, F_y, F_z) / W  and  (M_c,x, M_c,y, M_c,z) / (W l),   W = m_total |g|,  l = span,
 
 named ``fx fy fz mx my mz``.  r_z = 1 - L/W (L the mean lift) and r = (0, 0, 1, 0, 0, 0) with the air off.  Which
 components a choice of keys can zero: a mirror-symmetric moth with symmetric kinematics has fy = mx = mz = 0 for
@@ -117,12 +120,13 @@ class SupportProbe:
         F = self.force.numpy().astype(np.float64)
         MO = self.moment.numpy().astype(np.float64)
         c = self.com.numpy().astype(np.float64)
-        Mc = MO - np.cross(c, F)
+        Mc = MO  # accumulated about c(t) (kernels/control.py accumulate_support)
         span = sim.model.arrays["span"]
         r = np.concatenate([F / W[:, None], Mc / (W * span)[:, None]], axis=1)
         return {"residual": r, "force": F, "moment_com": Mc, "com": c, "weight": W, "status": st.numpy()["status"],
                 "power_mechanical_W": met["mean_mechanical_power_W"], "power_aerodynamic_W":
-                met["mean_aerodynamic_power_W"], "lift_to_weight": met["lift_to_weight"]}  # fmt: skip
+                met["mean_aerodynamic_power_W"], "lift_to_weight": met["lift_to_weight"],
+                "pitching_moment_Nm": met["mean_pitching_moment_Nm"]}  # fmt: skip
 
 
 @dataclass
@@ -164,7 +168,7 @@ class TrimResult:
             )
         return {"vary": list(self.vary), "balance": list(self.balance), "tolerance": self.tolerance, "designs": out,
                 "residual_definition": "period-mean support wrench on the held thorax, world axes: force / W, "
-                "moment about the mean centre of mass / (W span)"}  # fmt: skip
+                "moment about the instantaneous centre of mass / (W span)"}  # fmt: skip
 
 
 def _idx(names) -> list[int]:
