@@ -1,7 +1,8 @@
 """Device-side accumulation of scan metrics at the recorded steps (no host copy per record).
 
 One thread per instance: adds w_k x_k for the period means (lift, horizontal force, aerodynamic and mechanical
-power, pitching moment about the centre of mass; w_k = the quadrature weight of record k) and keeps running maxima of |tau_j| and |Lambda_s|.
+power, pitching moment about the centre of mass; w_k = the quadrature weight of record k) and keeps running maxima
+of |tau_j| and |Lambda_s|.
 Diagnostics only (accumulates in place; not part of the differentiable step).
 """
 

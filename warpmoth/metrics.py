@@ -49,7 +49,7 @@ def metrics_from_sums(sums: dict[str, np.ndarray], weight_N: np.ndarray, first: 
         "mean_mechanical_power_W": mech,
         "lift_per_power_N_per_W": lift / _nan_where(mech, mech != 0),
         # NaN where the sums lack it (a Result of an older file: its records carry no aerodynamic moments)
-        "mean_pitching_moment_Nm": s["pitching_moment"] / wsum if "pitching_moment" in s else np.full_like(wsum, np.nan),
+        "mean_pitching_moment_Nm": s["pitching_moment"] / wsum if "pitching_moment" in s else np.nan * wsum,
         "peak_flapping_torque_Nm": s["peak_flapping_torque"],
         "peak_torsion_torque_Nm": s["peak_torsion_torque"],
         "displacement_m": np.linalg.norm(last["p"].astype(np.float64) - first["p"].astype(np.float64), axis=-1),
