@@ -768,12 +768,19 @@ if click is not None:
     @click.option("--out", "out", required=True, type=click.Path(), help="folder for the results")
     @click.option("--device", default=None, help="cpu, cuda or cuda:N (default: the spec's)")
     @click.option("--grid", default=0, show_default=True, help="also a grid scan of this many levels per variable")
-    def optimize(spec_path, out, device, grid):
+    @click.option(
+        "--cma",
+        "cma_sims",
+        default=0,
+        show_default=True,
+        help="also the gradient-free CMA-ES baseline with at most this many design simulations (needs cma)",
+    )
+    def optimize(spec_path, out, device, grid, cma_sims):
         """Maximise or minimise a period-mean metric under bounds and metric constraints from many starts at once
         (one batch), with scipy SLSQP / trust-constr on the batched gradients (warpmoth/optimize.py).  Writes
         OUT/optimize.json, OUT/best.toml (a scene `warpmoth run` accepts), OUT/iterates.npz, OUT/convergence.png."""
         from ._io import atomic_write_text, dumps_strict
-        from .optimize import OptimizeSpec, grid_best, run_optimize
+        from .optimize import OptimizeSpec, cma_best, grid_best, run_optimize
 
         spec = OptimizeSpec.from_toml(spec_path)
         if device:
@@ -790,6 +797,17 @@ if click is not None:
             doc["grid"] = g
             atomic_write_text(Path(out) / "optimize.json", dumps_strict(doc, indent=2) + "\n")
             click.echo(f"grid of {g['design_simulations']} designs: best {m} = {g['best_value']}")
+        if cma_sims:
+            target = b["metrics_after"][m]
+            worse = 1.0 if doc["objective"]["sense"] == "minimize" else -1.0  # 1 % worse than the optimum
+            c = cma_best(spec, cma_sims, targets={"gradient optimum + 1%": target + worse * 0.01 * abs(target)})
+            doc["cma"] = c
+            atomic_write_text(Path(out) / "optimize.json", dumps_strict(doc, indent=2) + "\n")
+            n1 = c["reach"]["gradient optimum + 1%"]["design_simulations"]
+            click.echo(
+                f"CMA-ES, {c['design_simulations']} designs: best {m} = {c['best_value']}; within 1% of the gradient "
+                f"optimum after {n1 if n1 is not None else 'never'} design simulations"
+            )
         click.echo(f"wrote {Path(out) / 'optimize.json'} and {Path(out) / 'best.toml'}")
 
     @cli.command("scan-plot")

@@ -446,3 +446,117 @@ def grid_best(spec: OptimizeSpec, levels: int, batch: int = 4096) -> dict:
         "best_design": {k: float(v) for k, v in zip(keys, pts[i])},
         "best_value": float(sign * f[i]) if math.isfinite(f[i]) else None,
     }
+
+
+def cma_best(
+    spec: OptimizeSpec,
+    max_simulations: int = 2000,
+    popsize: int = 0,
+    sigma0: float = 0.25,
+    seed: int = 0,
+    targets: dict | None = None,
+) -> dict:
+    """Gradient-free baseline: CMA-ES (Hansen's ``cma``; constraints by its augmented Lagrangian,
+    ``cma.ConstrainedFitnessAL``) on the spec's objective, bounds and constraints, with the forward build only.
+
+    The variables are scaled to [0, 1] by their bounds (CMA-ES's box bounds, initial step ``sigma0`` of that box),
+    the objective and the constraints by their magnitude at the scene's design (the mean of the first generation,
+    which starts from it).  One generation = one batch of ``popsize`` designs (default 4 + 3 ln d, at least 8) in one
+    ``run_metrics``; stops after ``max_simulations`` design runs or at CMA-ES's own stopping rules.  A design whose
+    run diverged is infeasible.  Returns the best feasible design and value, the history of the best feasible value
+    against the design simulations, and for each of ``targets`` (name -> value) the number of design simulations
+    after which the best feasible value was at least as good (None: not reached)."""
+    try:
+        import cma
+    except ImportError as e:  # pragma: no cover - optional dependency
+        raise OptimizeSpecError("the CMA-ES baseline needs the package cma (pip install warpmoth[optimize])") from e
+    from .simulator import Simulator
+    from .trim import set_params
+
+    scene = spec.scene_obj()
+    keys = list(spec.variables)
+    d = len(keys)
+    lo = np.array([spec.variables[k][0] for k in keys], dtype=np.float64)
+    hi = np.array([spec.variables[k][1] for k in keys], dtype=np.float64)
+    objective = spec.objective["metric"]
+    sign = -1.0 if spec.objective.get("sense", "minimize") == "maximize" else 1.0
+    lam = int(popsize) or max(8, 4 + int(3 * math.log(d)))
+    base = np.array([float(scene[k]) for k in keys])
+    u0 = np.clip((base - lo) / (hi - lo), 0.0, 1.0)
+
+    def params_of(U):
+        X = lo + np.asarray(U) * (hi - lo)
+        return {k: X[:, j].copy() for j, k in enumerate(keys)}, X
+
+    sim = Simulator(scene, batch=lam, device=spec.device, params=params_of(np.tile(u0, (lam, 1)))[0])
+    scale: dict[str, float] = {}
+    cache: dict[bytes, dict] = {}
+
+    def g_of(v):
+        g = []
+        for c in spec.constraints:
+            m = c["metric"]
+            if "min" in c:
+                g.append((float(c["min"]) - v[m]) / scale[m])
+            if "max" in c:
+                g.append((v[m] - float(c["max"])) / scale[m])
+        return [x if math.isfinite(x) else 1e6 for x in g]
+
+    def fun(u):
+        v = cache[np.asarray(u, dtype=np.float64).tobytes()]
+        f = sign * v[objective] / scale[objective]
+        return f if math.isfinite(f) else 1e6
+
+    def constraints(u):
+        return g_of(cache[np.asarray(u, dtype=np.float64).tobytes()])
+
+    import warnings
+
+    with warnings.catch_warnings():  # cma's optional convergence archive (moarchiving) is not needed here
+        warnings.simplefilter("ignore", UserWarning)
+        cfun = cma.ConstrainedFitnessAL(fun, constraints)
+    opts = {"bounds": [[0.0] * d, [1.0] * d], "popsize": lam, "seed": int(seed) + 1, "verbose": -9}
+    es = cma.CMAEvolutionStrategy(u0.tolist(), sigma0, opts)
+    sims, best, best_x, history = 0, math.inf, None, []
+    t0 = _time.perf_counter()
+    while not es.stop() and sims + lam <= max_simulations:
+        U = [np.asarray(u, dtype=np.float64) for u in es.ask()]
+        params, X = params_of(np.clip(np.stack(U), 0.0, 1.0))
+        set_params(sim, params)
+        r = sim.run_metrics(periods=spec.periods)
+        vals = {
+            m: np.asarray(r[m], dtype=np.float64) for m in set([objective] + [c["metric"] for c in spec.constraints])
+        }
+        if not scale:
+            for m, v in vals.items():
+                a = np.abs(v[np.isfinite(v)])
+                scale[m] = float(np.mean(a)) if a.size and np.mean(a) > 0 else 1.0
+        feas = _feasible(spec, vals)
+        for i, u in enumerate(U):
+            cache[u.tobytes()] = {m: float(v[i]) for m, v in vals.items()}
+            f = sign * vals[objective][i]
+            if feas[i] and f < best:
+                best, best_x = f, X[i].copy()
+        sims += lam
+        history.append((sims, sign * best if math.isfinite(best) else None))
+        es.tell(U, [cfun(u) for u in U])
+        cfun.update(es)
+        cache.clear()
+    reach = {}
+    for name, target in (targets or {}).items():
+        hit = [n for n, b in history if b is not None and sign * b <= sign * float(target)]
+        reach[name] = {"value": float(target), "design_simulations": hit[0] if hit else None}
+    return {
+        "method": "CMA-ES (cma %s, augmented Lagrangian constraints)" % cma.__version__,
+        "popsize": lam,
+        "sigma0": sigma0,
+        "seed": int(seed),
+        "design_simulations": sims,
+        "generations": len(history),
+        "stop": {k: str(v) for k, v in es.stop().items()} if es.stop() else "simulation budget",
+        "wall_time_s": _time.perf_counter() - t0,
+        "best_value": None if best_x is None else float(sign * best),
+        "best_design": None if best_x is None else {k: float(v) for k, v in zip(keys, best_x)},
+        "history": [[n, b] for n, b in history],
+        "reach": reach,
+    }
