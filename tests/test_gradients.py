@@ -225,3 +225,30 @@ def test_lift_ties_on_the_samples(mode):
     keys = ["kinematics.flap.phase_deg", "kinematics.pitch.offset_deg", "kinematics.flap.amplitude_deg"]
     worst, _ = _check_all(scene, params, 1, keys=keys, metrics=["mean_lift_N", "mean_mechanical_power_W"])
     assert worst < REL
+
+
+def test_reused_adjoint_containers_equal_plain_tape(monkeypatch):
+    """The engine's tape reuses the adjoint structs of its buffers (gradients._ReusedAdjointTape); a plain wp.Tape,
+    which builds them anew at every launch, gives bitwise the same gradients, also after new parameters
+    (refresh: new struct instances), free flight."""
+    import warp as wp
+
+    from warpmoth import gradients as G
+
+    scene = warpmoth.load_scene("hawkmoth", {**BASE, "thorax.mode": "free"})
+    keys = ["kinematics.flap.amplitude_deg", "wing.span", "kinematics.torsion.phase_deg"]
+    metrics = ["mean_lift_N", "mean_pitching_moment_Nm"]
+
+    def run():
+        sim = warpmoth.Simulator(scene, batch=2, params=DESIGNS)
+        g1 = sim.gradients(metrics, keys, periods=0.5, checkpoint_every=3)
+        sim._gradient_engine.set_params({**DESIGNS, "wing.span": np.array([0.052, 0.055])})
+        g2 = sim._gradient_engine.gradients(metrics, keys, periods=0.5, record_every=1, checkpoint_every=3)
+        return [g[m][k] for g in (g1, g2) for m in metrics for k in keys]
+
+    reused = run()
+    monkeypatch.setattr(G, "_ReusedAdjointTape", lambda cache: wp.Tape())
+    plain = run()
+    for a, b in zip(reused, plain):
+        np.testing.assert_array_equal(a, b)
+    assert any(np.abs(a).max() > 0 for a in reused)

@@ -354,6 +354,34 @@ def _set_grads(dst, src):
 
 
 # ---------------------------------------------------------------------------------------------------- results
+class _ReusedAdjointTape(wp.Tape):
+    """wp.Tape whose adjoint containers of struct arguments are made once per struct instance and reused by every
+    later tape of the engine (``cache``: id -> (instance, adjoint, gradients)).  wp.Tape builds a new mirrored struct
+    of ``.grad`` arrays for every struct argument of every recorded launch, which at small batches was a third of a
+    gradient's time (ctypes field assignment).  Valid because the engine never reassigns a field of a struct instance
+    it tapes (buffers are filled with wp.copy; ``GradientEngine.refresh`` makes new instances and clears the cache);
+    the cache holds the instance, so its id is not reused.  Same launches, same adjoint arrays: the gradients are
+    bitwise those of wp.Tape (tests/test_gradients.py compares).  (In Warp 1.19 the adjoint kernels reach the array
+    fields of a struct argument through the grad pointers of the primal arrays, so the container's contents do not
+    even enter; the cache does not rely on that.)"""
+
+    def __init__(self, cache: dict):
+        super().__init__()
+        self._cache = cache
+
+    def get_adjoint(self, a):
+        if not wp.types.is_struct(a):
+            return super().get_adjoint(a)
+        hit = self._cache.get(id(a))
+        if hit is not None and hit[0] is a:
+            self.gradients.update(hit[2])
+            return hit[1]
+        before = set(self.gradients)
+        adj = super().get_adjoint(a)
+        self._cache[id(a)] = (a, adj, {k: v for k, v in self.gradients.items() if k not in before})
+        return adj
+
+
 class MetricGradient(dict):
     """{param: d metric / d param} per instance ([B], [B, 3] for vec3 keys, [B, n] for list keys), with the
     metric's ``value`` [B], ``status`` [B] (0 ok) and ``info`` (timings, memory, checkpoint spacing)."""
@@ -445,6 +473,7 @@ class GradientEngine:
             self._taped.append(self.obs_modal)
             self._taped_arrays.append(self.obs_qdd)
         self.ping = [self._state(False), self._state(False)]
+        self._adjoint_cache: dict = {}  # _ReusedAdjointTape's containers
 
     def refresh(self):
         """Take the simulator's current model (e.g. after ``trim.set_params``) and the scene's control input."""
@@ -453,6 +482,7 @@ class GradientEngine:
         self.model = self.sim.model
         self.model_data = _clone_grad(self.sim.model_data)
         self.control = _clone_grad(Control(self.sim).data)
+        self._adjoint_cache = {}  # new struct instances: _ReusedAdjointTape's containers are made anew
 
     def set_params(self, params: dict | None):
         """New per-instance scene values (validated by :class:`~warpmoth.model.Model`) for the next gradients."""
@@ -636,6 +666,8 @@ class GradientEngine:
             a.zero_()
         nsteps, k, rec = fw.nsteps, fw.k, fw.rec
         nseg = -(-nsteps // k)
+        step_grads = [a.grad for t in self._taped for a in _arrays(t) if a.grad is not None]
+        step_grads += [a.grad for a in self._taped_arrays]
         for seg in reversed(range(nseg)):
             s0 = seg * k
             n = min(k, nsteps - s0)
@@ -643,13 +675,11 @@ class GradientEngine:
             for j in range(n):
                 self._step(self._seg[j], self._seg[j + 1])
             for j in reversed(range(n)):
-                for s in self._taped:
-                    _zero_grads(s)
-                for a in self._taped_arrays:
-                    a.grad.zero_()
+                for g in step_grads:  # the adjoints of one step's buffers
+                    g.zero_()
                 _copy_struct(self.x_in, self._seg[j])
                 _set_grads(self.x_out, self.adj)
-                tape = wp.Tape()
+                tape = _ReusedAdjointTape(self._adjoint_cache)
                 with tape:
                     self._step(self.x_in, self.x_out)
                     if s0 + j + 1 in rec:
@@ -657,12 +687,10 @@ class GradientEngine:
                 tape.backward()
                 _copy_grads(self.adj, self.x_in)
         # the initial state (its zero-impulse twist) and the record at step 0
-        for s in self._taped:
-            _zero_grads(s)
-        for a in self._taped_arrays:
-            a.grad.zero_()
+        for g in step_grads:
+            g.zero_()
         _set_grads(self.x_in, self.adj)
-        tape = wp.Tape()
+        tape = _ReusedAdjointTape(self._adjoint_cache)
         with tape:
             self._initial(self.x_in)
             if 0 in rec:
