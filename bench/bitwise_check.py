@@ -37,6 +37,21 @@ def outputs() -> dict[str, np.ndarray]:
     out.update({f"batch/{k}": v for k, v in r.arrays().items() if v is not None})
     m = warpmoth.Simulator(b, batch=3, params=params).run_metrics(periods=2, record_every=4)
     out.update({f"metrics/{k}": np.asarray(v) for k, v in m.items()})
+    # passive wings (the modal sweep), a control transition (the general forward build), a gradient (the
+    # differentiable build)
+    pa = warpmoth.load_scene("hawkmoth-passive", {"numerics.nodes": 8, "numerics.steps_per_period": 1000})
+    r = warpmoth.Simulator(pa, batch=2, params={"wing.span": np.array([0.05, 0.056])}).run(periods=0.3, record_every=8)
+    out.update({f"passive/{k}": v for k, v in r.arrays().items() if v is not None})
+    sim = warpmoth.Simulator(sc, batch=2)
+    st = sim.initial_state()
+    sim.advance(st, 20)
+    sim.set_control(st, flap_amplitude_deg=[55.0, 65.0], torsion_phase_deg=80.0, duration=0.02)
+    sim.advance(st, 60)
+    out.update({f"control/{k}": v for k, v in st.numpy().items()})
+    g = warpmoth.Simulator(b, batch=3, params=params).gradients(
+        ["mean_lift_N", "mean_pitching_moment_Nm"], ["wing.span", "kinematics.torsion.phase_deg"], periods=0.3
+    )
+    out.update({f"gradient/{m}/{k}": np.asarray(g[m][k]) for m in g for k in g[m]})
     return out
 
 

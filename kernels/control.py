@@ -251,13 +251,21 @@ def control_kernels(S):
         return flap_angle(ctl, flap, b, w, t), param(ctl, b, P_STROKE_PLANE, t)
 
     @wp.func
+    def joint_twist_about_axis(R_oj: sp.mat33, P_oj: vec3, eta_o: vec6, rl: vec3):
+        """eta_j and zeta_j of eqs (2)-(4) for a joint turning about its axis a_j = e_z with (r, r_dot, r_ddot) = rl:
+        eta_j = Ad_{jg_o} eta_o + r_dot A_j, zeta_j = ad_{eta_j}(r_dot A_j) + r_ddot A_j, A_j = (0, e_z).  The one
+        definition (forward_sweep.py and generalized_dynamics.py, scene laws; joint_twist below)."""
+        Az = sp.join(vec3(zero, zero, zero), vec3(zero, zero, one))
+        eta_j = sp.twist_to_child(R_oj, P_oj, eta_o) + rl[1] * Az
+        zeta_j = sp.ad(eta_j, rl[1] * Az) + rl[2] * Az
+        return eta_j, zeta_j
+
+    @wp.func
     def joint_twist(R_oj: sp.mat33, P_oj: vec3, eta_o: vec6, rl: vec3, beta: vec3):
         """eta_j and zeta_j of eqs (2)-(4) for the joint ^o g_j = (Ry(beta) M_w Rz(r), P): eta_j = Ad eta_o + nu with
         the relative twist nu = (0, beta_dot u + r_dot e_z), u = R_oj^T e_y (the tilt axis in frame j), and
         zeta_j = ad_{eta_j} nu + nu_dot, nu_dot = (0, beta_ddot u - beta_dot r_dot e_z x u + r_ddot e_z)."""
-        Az = sp.join(vec3(zero, zero, zero), vec3(zero, zero, one))
-        eta_j = sp.twist_to_child(R_oj, P_oj, eta_o) + rl[1] * Az
-        zeta_j = sp.ad(eta_j, rl[1] * Az) + rl[2] * Az
+        eta_j, zeta_j = joint_twist_about_axis(R_oj, P_oj, eta_o, rl)
         if beta[1] != zero or beta[2] != zero:
             u = vec3(R_oj[1, 0], R_oj[1, 1], R_oj[1, 2])
             ez = vec3(zero, zero, one)
@@ -339,6 +347,7 @@ def control_kernels(S):
         wing_laws=wing_laws,
         joint_angles=joint_angles,
         joint_twist=joint_twist,
+        joint_twist_about_axis=joint_twist_about_axis,
         begin_transition=begin_transition,
         evaluate_laws=evaluate_laws,
         current_values=current_values,

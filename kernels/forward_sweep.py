@@ -198,6 +198,28 @@ def forward_sweep(S, grad: bool = False):
         P = vec3(root_position[0], mirror * root_position[1], root_position[2])
         return R, P
 
+    @wp.func
+    def scene_laws(
+        flap: HarmonicLaw, pitch: HarmonicLaw, torsion: HarmonicLaw, bend_y: HarmonicLaw, bend_z: HarmonicLaw,
+        omega: S, t: S,
+    ):  # fmt: skip
+        """The scene's kinematic laws at t (no control input engaged): flap r (eq 1), the strain factors h of torsion
+        and the two bendings (eq 16's K = profile x h), root pitch; each (value, rate, acceleration)."""
+        rl = harmonic_law(flap, omega, t)
+        hx = harmonic_law(torsion, omega, t)
+        hy = harmonic_law(bend_y, omega, t)
+        hz = harmonic_law(bend_z, omega, t)
+        pl = harmonic_law(pitch, omega, t)
+        return rl, hx, hy, hz, pl
+
+    @wp.func
+    def wing_densities(wing_mass: S, leading_edge_fraction: S, span: S, membrane_area: S):
+        """Leading-edge mass per unit length mu and membrane mass per unit area sigma (paper section II: the wing
+        mass split between the rod and the membrane strips)."""
+        mu = wing_mass * leading_edge_fraction / span
+        sigma = wing_mass * (one - leading_edge_fraction) / membrane_area
+        return mu, sigma
+
     def make_sweep_kernel(general: bool, module):
         """The forward-sweep kernel, two builds of one source: ``general`` = with the control input
         (kernels/control.py) and the modal segments of passive strains; otherwise the scene's laws and imposed strains
@@ -244,16 +266,12 @@ def forward_sweep(S, grad: bool = False):
                 R_oj, P_oj = joint_pose(beta[0], model.root_position[b], w, rl[0])
                 eta_j, zeta_j = ctl.joint_twist(R_oj, P_oj, state.eta[b], rl, beta)
             else:  # the scene's laws (no control input engaged): eqs (1)-(4) directly
-                omega = model.omega[b]
-                rl = harmonic_law(model.flap[b], omega, t)
+                rl, hx, hy, hz, pl = scene_laws(
+                    model.flap[b], model.pitch[b], model.torsion[b], model.bend_y[b], model.bend_z[b],
+                    model.omega[b], t,
+                )  # fmt: skip
                 R_oj, P_oj = joint_pose(model.stroke_plane[b], model.root_position[b], w, rl[0])
-                Az = sp.join(vec3(zero, zero, zero), vec3(zero, zero, one))
-                eta_j = sp.twist_to_child(R_oj, P_oj, state.eta[b]) + rl[1] * Az
-                zeta_j = sp.ad(eta_j, rl[1] * Az) + rl[2] * Az
-                hx = harmonic_law(model.torsion[b], omega, t)
-                hy = harmonic_law(model.bend_y[b], omega, t)
-                hz = harmonic_law(model.bend_z[b], omega, t)
-                pl = harmonic_law(model.pitch[b], omega, t)
+                eta_j, zeta_j = ctl.joint_twist_about_axis(R_oj, P_oj, state.eta[b], rl)
             R_o = sp.quat_to_rot(state.q[b])
             R_wj = R_o * R_oj
             g_j = wp.transpose(R_wj) * model.gravity[b]  # gravity in frame j
@@ -261,8 +279,7 @@ def forward_sweep(S, grad: bool = False):
             span = model.span[b]
             dX = span / S(n_nodes - 1)
             mw = model.wing_mass[b]
-            mu = mw * model.leading_edge_mass_fraction[b] / span
-            sigma = mw * (one - model.leading_edge_mass_fraction[b]) / model.membrane_area[b]
+            mu, sigma = wing_densities(mw, model.leading_edge_mass_fraction[b], span, model.membrane_area[b])
             rle = model.leading_edge_radius[b]
             cmax = model.chord_max[b]
             rho = model.air_density[b]
@@ -451,6 +468,8 @@ def forward_sweep(S, grad: bool = False):
         elementary_translation=elementary_translation,
         rotate_twists=rotate_twists,
         harmonic_law=harmonic_law,
+        scene_laws=scene_laws,
+        wing_densities=wing_densities,
         section_loads=section_loads,
         profile_integral=profile_integral,
         wing_mount=wing_mount,

@@ -262,24 +262,18 @@ def generalized_dynamics(S, layout: tuple, controlled: bool = False, grad: bool 
             R_oj, P_oj = fsw.joint_pose(beta[0], model.root_position[b], w, rl[0])
             eta_j, zeta_j = ctl.joint_twist(R_oj, P_oj, state.eta[b], rl, beta)
         else:  # the scene's laws
-            omega = model.omega[b]
-            rl = fsw.harmonic_law(model.flap[b], omega, t)
+            rl, hx, hy, hz, pl = fsw.scene_laws(
+                model.flap[b], model.pitch[b], model.torsion[b], model.bend_y[b], model.bend_z[b], model.omega[b], t
+            )
             R_oj, P_oj = fsw.joint_pose(model.stroke_plane[b], model.root_position[b], w, rl[0])
-            Az = sp.join(vec3(zero, zero, zero), vec3(zero, zero, one))
-            eta_j = sp.twist_to_child(R_oj, P_oj, state.eta[b]) + rl[1] * Az
-            zeta_j = sp.ad(eta_j, rl[1] * Az) + rl[2] * Az
-            hx = fsw.harmonic_law(model.torsion[b], omega, t)
-            hy = fsw.harmonic_law(model.bend_y[b], omega, t)
-            hz = fsw.harmonic_law(model.bend_z[b], omega, t)
-            pl = fsw.harmonic_law(model.pitch[b], omega, t)
+            eta_j, zeta_j = ctl.joint_twist_about_axis(R_oj, P_oj, state.eta[b], rl)
         R_o = sp.quat_to_rot(state.q[b])
         R_wj = R_o * R_oj
         g_j = wp.transpose(R_wj) * model.gravity[b]
         span = model.span[b]
         dX = span / S(n_nodes - 1)
         mw = model.wing_mass[b]
-        mu = mw * model.leading_edge_mass_fraction[b] / span
-        sigma = mw * (one - model.leading_edge_mass_fraction[b]) / model.membrane_area[b]
+        mu, sigma = fsw.wing_densities(mw, model.leading_edge_mass_fraction[b], span, model.membrane_area[b])
         rle = model.leading_edge_radius[b]
         cmax = model.chord_max[b]
         rho = model.air_density[b]
