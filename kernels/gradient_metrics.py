@@ -77,6 +77,6 @@ def gradient_metrics(S):
         wp.atomic_add(acc.force_y, b, weight * F[1])
         wp.atomic_add(acc.power_air_to_wings, b, weight * p_air)
         wp.atomic_add(acc.power_mechanical, b, weight * p_mech)
-        wp.atomic_add(acc.pitching_moment, b, weight * met.pitching_moment(M, F, obs.com[b]))
+        wp.atomic_add(acc.pitching_moment, b, weight * met.pitching_moment(R_o, M, F, obs.com[b]))
 
     return types.SimpleNamespace(accumulate_sums=accumulate_sums, Sums=Sums)

@@ -21,6 +21,7 @@ def metrics(S):
     MOD = kernel_module(S, "observe")
     vec3 = sp.vec3
     zero = S(0.0)
+    one = S(1.0)
     D = device_types(S)
     Model, ThoraxState, SweepOutput, Observation, InternalWrench, MetricSums = (
         D.Model,
@@ -64,10 +65,10 @@ def metrics(S):
         return M + sp.ang(sp.wrench_to_parent(R_o, p_o, f_o))
 
     @wp.func
-    def pitching_moment(M: vec3, F: vec3, com: vec3) -> S:
-        """Nose-up aerodynamic pitching moment about the centre of mass: -(M_O - c x F) . e_y (world y is the
-        thorax's left at the reference attitude, so a moment about -y raises the nose, x forward)."""
-        return -(M - wp.cross(com, F))[1]
+    def pitching_moment(R_o: sp.mat33, M: vec3, F: vec3, com: vec3) -> S:
+        """Nose-up aerodynamic pitching moment about the centre of mass: -(M_O - c x F) . y_b, y_b = R_o e_y the
+        thorax's lateral axis (left) in world axes (x forward: a moment about -y_b raises the nose)."""
+        return -wp.dot(R_o * vec3(zero, one, zero), M - wp.cross(com, F))
 
     @wp.kernel(module=MOD)
     def accumulate_metrics(
@@ -117,7 +118,7 @@ def metrics(S):
         acc.force_y[b] = acc.force_y[b] + weight * F[1]
         acc.power_air_to_wings[b] = acc.power_air_to_wings[b] + weight * p_air
         acc.power_mechanical[b] = acc.power_mechanical[b] + weight * p_mech
-        acc.pitching_moment[b] = acc.pitching_moment[b] + weight * pitching_moment(M, F, obs.com[b])
+        acc.pitching_moment[b] = acc.pitching_moment[b] + weight * pitching_moment(R_o, M, F, obs.com[b])
         acc.peak_flapping_torque[b] = max_keep_nonfinite(acc.peak_flapping_torque[b], tau)
         acc.peak_torsion_torque[b] = max_keep_nonfinite(acc.peak_torsion_torque[b], lam_s)
         acc.peak_bending_n_torque[b] = max_keep_nonfinite(acc.peak_bending_n_torque[b], lam_n)

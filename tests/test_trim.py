@@ -108,6 +108,18 @@ def test_support_moment_balances_the_pitching_moment_metric(hawkmoth):
     np.testing.assert_allclose(my, pitch, rtol=1e-6, atol=1e-6 * np.abs(pitch).max())
     # the metric of a plain run over its periods after the first (periodic: the same mean)
     print("support vs metric:", np.abs(my - pitch).max() / np.abs(pitch).max())
+    # held at a yawed and pitched attitude: the pitching moment is about the thorax's lateral axis y_b, not world y
+    from scipy.spatial.transform import Rotation
+
+    euler = [10.0, 25.0, 90.0]
+    sim_r = warpmoth.Simulator(sc.with_overrides({"initial.euler_deg": euler}), batch=3,
+                               params={"kinematics.flap.offset_deg": offsets})  # fmt: skip
+    out_r = SupportProbe(sim_r).run()
+    y_b = Rotation.from_euler("ZYX", euler[::-1], degrees=True).as_matrix()[:, 1]  # R = Rz(yaw) Ry(pitch) Rx(roll)
+    np.testing.assert_allclose(out_r["moment_com"] @ y_b, out_r["pitching_moment_Nm"], rtol=1e-6,
+                               atol=1e-6 * np.abs(pitch).max())  # fmt: skip
+    # and it is not the world-y component
+    assert np.abs(out_r["moment_com"][:, 1] - out_r["pitching_moment_Nm"]).max() > 1e-3 * np.abs(pitch).max()
     # the metric of a plain run over its periods after the first (periodic: the same mean, up to its quadrature:
     # Simpson's weights, less accurate than the probe's trapezoid on a periodic integrand)
     res = sim.run(periods=2, record_every=1)

@@ -16,7 +16,7 @@ METRICS: dict[str, tuple[str, str]] = {
     "mean_mechanical_power_W": ("mean actuation power: flapping joints + strain field + root pitch", "W"),
     "lift_per_power_N_per_W": ("mean lift / mean mechanical power", "N/W"),
     "mean_pitching_moment_Nm": (
-        "mean nose-up aerodynamic moment of both wings about the moth's centre of mass (about world -y)",
+        "mean nose-up aerodynamic moment of both wings about the moth's centre of mass (about the thorax's -y axis)",
         "N m",
     ),
     "peak_flapping_torque_Nm": ("max |tau_j| over the records and both wings", "N m"),

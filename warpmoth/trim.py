@@ -6,8 +6,9 @@ period (tethered, the motion is exactly periodic from t = 0), let F, M_c be the 
 support exerts on the thorax, in world axes, M_c about the moth's instantaneous centre of mass c(t).  The balances
 of momentum and of angular momentum about the centre of mass (dH/dt = support + air + gravity, dH_c/dt = support +
 air moments about c(t), gravity having none; both period means vanish) make (F, M_c) minus the mean aerodynamic and
-gravity force and minus the mean aerodynamic moment about c(t): M_c,y = the metric ``mean_pitching_moment_Nm``
-(nose-up, about -y) of the air, computed from the wings' aerodynamic wrenches (test_trim.py checks the balance).  The
+gravity force and minus the mean aerodynamic moment about c(t): M_c . y_b = the metric ``mean_pitching_moment_Nm``
+(nose-up, about the thorax's -y_b; y_b = world y without roll and yaw) of the air, computed from the wings'
+aerodynamic wrenches (test_trim.py checks the balance).  The
 moth hovers on average where the support carries nothing:
 
     r = (F_x, F_y, F_z) / W  and  (M_c,x, M_c,y, M_c,z) / (W l),   W = m_total |g|,  l = span,
