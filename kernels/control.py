@@ -43,7 +43,8 @@ P_AMPLITUDE_DIFFERENCE = 4  # dA (rad): right wing A + dA/2, left wing A - dA/2
 P_TORSION_PHASE = 5  # first-harmonic torsion phase phi (rad): the torsion law is shifted by phi - phi_scene
 P_TORSION_SCALE = 6  # multiplier of the imposed torsion strain (alpha1 -> s alpha1)
 P_PITCH_OFFSET = 7  # root pitch offset (rad)
-N_PARAMS = 8
+P_OFFSET_DIFFERENCE = 8  # dO (rad): right wing offset O + dO/2, left wing O - dO/2
+N_PARAMS = 9
 
 
 @functools.lru_cache(maxsize=None)
@@ -192,9 +193,12 @@ def control_kernels(S):
         A = param(ctl, b, P_FLAP_AMPLITUDE, t)
         dA = param(ctl, b, P_AMPLITUDE_DIFFERENCE, t)
         o = param(ctl, b, P_FLAP_OFFSET, t)
+        dO = param(ctl, b, P_OFFSET_DIFFERENCE, t)
         Aw = A + half * dA
+        o = o + half * dO
         if w == 1:
             Aw = A - half * dA
+            o = o - dO
         A_ref = ctl.base[b, P_FLAP_AMPLITUDE]
         g = vec3(one, zero, zero)
         if A_ref != zero:

@@ -16,6 +16,7 @@ CHANGE = dict(
     torsion_phase_deg=70.0,
     torsion_scale=1.3,
     pitch_offset_deg=5.0,
+    offset_difference_deg=3.0,
 )
 
 
@@ -68,16 +69,17 @@ def test_laws_are_c2_across_changes(hawkmoth):
 
 
 def test_new_law_has_the_requested_amplitude_offset_frequency_and_phase(hawkmoth):
-    """After the transition, with first-harmonic laws: (r - o)^2 + (r_dot/w)^2 = A_w^2 (right A + dA/2, left A - dA/2),
-    r_ddot = -w^2 (r - o), and the torsion lags the flap by its phase; the stroke plane and pitch offset are held."""
+    """After the transition, with first-harmonic laws: (r - o_w)^2 + (r_dot/w)^2 = A_w^2 (right A + dA/2, o + dO/2,
+    left A - dA/2, o - dO/2), r_ddot = -w^2 (r - o_w), and the torsion lags the flap by its phase; the stroke plane
+    and pitch offset are held."""
     sim = warpmoth.Simulator(_scene(hawkmoth, **{"kinematics.flap.higher_amplitude_deg": [0.0]}))
     sim.set_control(_at(sim, 0.01), duration=0.03, **CHANGE)
     t = np.linspace(0.0401, 0.12, 200)
     L = sim.control.laws(t)
     w = 2 * np.pi * CHANGE["frequency"]
-    o = np.deg2rad(CHANGE["flap_offset_deg"])
+    o0, dO = np.deg2rad(CHANGE["flap_offset_deg"]), np.deg2rad(CHANGE["offset_difference_deg"])
     A, dA = np.deg2rad(CHANGE["flap_amplitude_deg"]), np.deg2rad(CHANGE["amplitude_difference_deg"])
-    for wing, Aw in ((0, A + dA / 2), (1, A - dA / 2)):
+    for wing, Aw, o in ((0, A + dA / 2, o0 + dO / 2), (1, A - dA / 2, o0 - dO / 2)):
         r, rd, rdd = L["flap"][:, wing].T
         np.testing.assert_allclose(np.hypot(r - o, rd / w), Aw, rtol=1e-12)
         np.testing.assert_allclose(rdd, -(w**2) * (r - o), atol=1e-9 * w**2)

@@ -95,3 +95,23 @@ def test_closed_loop_run_as_a_result_and_its_usd_stage(trimmed, tmp_path):
             np.testing.assert_allclose(np.array(op[0].Get(float(t))), plain["p"][t, b], rtol=0, atol=1e-15)
             q = op[1].Get(float(t))
             np.testing.assert_allclose([q.GetReal(), *q.GetImaginary()], plain["q"][t, b], rtol=0, atol=1e-15)
+
+
+def test_heading_control_restores_the_heading(trimmed):
+    """Without heading feedback the yaw part of the perturbation stays (nothing restores it); with ``heading=True``
+    (yaw kept in the state, the left/right flap-offset difference as a fifth control) the whole attitude returns to
+    the orbit's, and the design is stable."""
+    sc, x = trimmed
+    orbit = reference_orbit(sc, x)
+    x0 = perturbed_states(x, 3, dpos=2e-3, datt_deg=2.0, seed=1)
+    final = {}
+    for heading in (False, True):
+        ctl = HoverLQR(sc, x, heading=heading)
+        assert np.abs(ctl.closed_loop_multipliers).max() < 0.9
+        tr = fly(warpmoth.Simulator(sc, batch=3), ctl, 40, initial=x0)
+        assert (tr["status"] == 0).all()
+        d = deviations(tr, orbit)
+        assert d["position_m"][-1].max() < 1e-6
+        final[heading] = d["attitude_deg"][-1]
+    assert final[False].max() > 0.1, final[False]  # the heading error left without heading feedback
+    assert final[True].max() < 1e-3, final[True]

@@ -60,8 +60,11 @@ def test_period_means_and_feedback_equal_host_values(hawkmoth):
     np.testing.assert_allclose(tgt["flap_offset_deg"], base["flap_offset_deg"] + u_host[:, 1], rtol=0, atol=1e-14)
 
 
-def test_device_controller_reproduces_the_host_lqr_loop(trimmed):
+@pytest.mark.parametrize("heading", [False, True])
+def test_device_controller_reproduces_the_host_lqr_loop(trimmed, heading):
     sc, x, ctl = trimmed
+    if heading:  # yaw in the state, the offset difference as a fifth control
+        ctl = HoverLQR(sc, x, heading=True)
     B, P = 4, 10
     x0 = perturbed_states(x, B, 2e-3, 2.0, seed=3)
     ctl.reset()

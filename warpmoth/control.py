@@ -15,6 +15,7 @@ name                          unit      meaning
 ``torsion_phase_deg``         deg       first-harmonic torsion phase (the torsion law is shifted in phase)
 ``torsion_scale``             1         multiplier of the imposed torsion strain (alpha1 -> s alpha1)
 ``pitch_offset_deg``          deg       root pitch (feathering) offset
+``offset_difference_deg``     deg       right-minus-left flap offset: right O + dO/2, left O - dO/2
 ============================  ========  ==========================================================================
 
 Smoothness.  ``set(state, duration=T, **values)`` starts, at each instance's time t0 = state.t, a transition of
@@ -38,6 +39,7 @@ from .kernels.control import (
     P_AMPLITUDE_DIFFERENCE,
     P_FLAP_AMPLITUDE,
     P_FLAP_OFFSET,
+    P_OFFSET_DIFFERENCE,
     P_OMEGA,
     P_PITCH_OFFSET,
     P_STROKE_PLANE,
@@ -58,6 +60,7 @@ PARAMETERS = {
     "torsion_phase_deg": (P_TORSION_PHASE, _DEG),
     "torsion_scale": (P_TORSION_SCALE, 1.0),
     "pitch_offset_deg": (P_PITCH_OFFSET, _DEG),
+    "offset_difference_deg": (P_OFFSET_DIFFERENCE, _DEG),
 }
 # the scene key a parameter's default comes from (None: no scene key, default 0 or 1)
 SCENE_KEYS = {
@@ -69,6 +72,7 @@ SCENE_KEYS = {
     "torsion_phase_deg": "kinematics.torsion.phase_deg",
     "torsion_scale": None,
     "pitch_offset_deg": "kinematics.pitch.offset_deg",
+    "offset_difference_deg": None,
 }
 
 

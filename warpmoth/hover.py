@@ -16,7 +16,9 @@ held over period k moves from u_{k-1} to u_k along the transition of one period,
 
 with A the monodromy matrix, B1 = dPhi/du_k (transition from u* to u* + du over the period) and B0 + B1 = dPhi/du for
 a control held constant; all three by central differences from one batch (25 + 4 m instances, one period).  The
-heading (yaw) does not enter the dynamics and is dropped; on the augmented state (z, u_{k-1}) the discrete LQR gain
+heading (yaw) does not enter the dynamics and is dropped (``heading=True`` keeps it, with the left/right flap offset
+difference as a fifth control: its yaw moment, with the amplitude difference's roll and yaw, restores the heading); on
+the augmented state (z, u_{k-1}) the discrete LQR gain
 K (scipy's solve_discrete_are) gives u_k = -K (z_k, u_{k-1}): position, attitude, velocity and rate feedback, i.e. a
 PD law on position and attitude whose gains come from the model.  Controls used by default: flap amplitude (lift),
 flap offset (pitch moment), stroke-plane tilt (fore-aft force) and the left/right amplitude difference (roll).
@@ -32,7 +34,9 @@ from .floquet import NAMES, PeriodMap, euler_from_quat, from_reduced, linearise,
 from .simulator import State
 
 DEFAULT_CONTROLS = ("flap_amplitude_deg", "flap_offset_deg", "stroke_plane_deg", "amplitude_difference_deg")
+HEADING_CONTROLS = DEFAULT_CONTROLS + ("offset_difference_deg",)  # + the yaw moment of a left/right offset
 KEEP = [i for i, n in enumerate(NAMES) if n != "yaw_z"]  # heading dropped from the feedback
+KEEP_HEADING = list(range(len(NAMES)))
 
 
 def _state(sim, x: dict) -> State:
@@ -236,22 +240,27 @@ class HoverLQR:
     """Period-to-period LQR hover controller about a trimmed orbit (see the module doc); a controller for
     :func:`fly` (one call per period).  ``target_p``: the hover point (default the orbit's start)."""
 
-    def __init__(self, scene, x_ref: dict, controls=DEFAULT_CONTROLS, q_weights=None, r_weight: float = 1.0,
-                 target_p=None, max_change_deg: float = 15.0, device="cpu"):  # fmt: skip
+    def __init__(self, scene, x_ref: dict, controls=None, q_weights=None, r_weight: float = 1.0,
+                 target_p=None, max_change_deg: float = 15.0, device="cpu", heading: bool = False):  # fmt: skip
         from scipy.linalg import solve_discrete_are
 
         from .simulator import Simulator
 
+        if controls is None:
+            controls = HEADING_CONTROLS if heading else DEFAULT_CONTROLS
+        self.heading = bool(heading)
+        self.keep = KEEP_HEADING if heading else KEEP
+        keep = self.keep
         self.model = pm = period_model(scene, x_ref, controls, device=device)
         self.controls = tuple(controls)
         self.x_ref = {k: np.asarray(v, dtype=np.float64) for k, v in x_ref.items()}
         sim1 = Simulator(scene, batch=1, device=device)
         self.scale = scales(sim1)[0]
         self.u_trim = {k: float(v[0]) for k, v in sim1.control.defaults().items() if k in controls}
-        n, m = len(KEEP), len(controls)
-        S = np.diag(1.0 / self.scale[KEEP])  # dimensionless coordinates
-        A = S @ pm.A[np.ix_(KEEP, KEEP)] @ np.linalg.inv(S)
-        B0, B1 = S @ pm.B0[KEEP], S @ pm.B1[KEEP]
+        n, m = len(keep), len(controls)
+        S = np.diag(1.0 / self.scale[keep])  # dimensionless coordinates
+        A = S @ pm.A[np.ix_(keep, keep)] @ np.linalg.inv(S)
+        B0, B1 = S @ pm.B0[keep], S @ pm.B1[keep]
         Aa = np.block([[A, B0], [np.zeros((m, n)), np.zeros((m, m))]])
         Ba = np.vstack([B1, np.eye(m)])
         qw = np.ones(n) if q_weights is None else np.asarray(q_weights, dtype=np.float64)
@@ -279,9 +288,9 @@ class HoverLQR:
     def __call__(self, obs):
         B = obs["p"].shape[0]
         ref = {"p": np.broadcast_to(self.target_p, (B, 3)), "eta": np.broadcast_to(self.x_ref["eta"], (B, 6))}
-        # attitude relative to the orbit's start, heading of each instance kept (the feedback ignores yaw)
+        # attitude relative to the orbit's start (its heading: the target heading with ``heading``, else ignored)
         ref["q"] = np.broadcast_to(self.x_ref["q"], (B, 4))
-        z = reduced({k: obs[k] for k in ("p", "q", "eta")}, ref)[:, KEEP] @ self.S.T
+        z = reduced({k: obs[k] for k in ("p", "q", "eta")}, ref)[:, self.keep] @ self.S.T
         if self.u_prev is None:
             self.u_prev = np.zeros((B, len(self.controls)))
         u = -np.concatenate([z, self.u_prev], 1) @ self.K.T
@@ -364,7 +373,8 @@ class DeviceHover:
     def from_lqr(cls, sim, lqr: "HoverLQR", observe: str = "boundary", mean_stride: int = 1) -> "DeviceHover":
         """The gains of ``lqr`` (same controls, trim values, reference, scales and clipping) on the boundary state
         (``observe="boundary"``) or on the period-mean state (``"mean"``, see the class doc)."""
-        m, nk = len(lqr.controls), len(KEEP)
+        keep = lqr.keep
+        m, nk = len(lqr.controls), len(keep)
         g = np.zeros((m, nk + 12 + 2 * m))
         zref = None
         if observe == "boundary":
@@ -376,15 +386,15 @@ class DeviceHover:
             pm = lqr.model
             # the whole state z_k (heading included: the orbit's mean offsets turn with it) from the period means,
             # z_{k+1}[KEEP] from the period map, the LQR on it
-            AMi = pm.A[KEEP] @ np.linalg.inv(mm.M)
+            AMi = pm.A[keep] @ np.linalg.inv(mm.M)
             g[:, nk : nk + 12] = (Kz @ AMi) * lqr.scale  # on (zbar - zbar*) / scale
-            g[:, nk + 12 : nk + 12 + m] = Kz @ (pm.B1[KEEP] - AMi @ mm.N1) + Ku
-            g[:, nk + 12 + m :] = Kz @ (pm.B0[KEEP] - AMi @ mm.N0)
+            g[:, nk + 12 : nk + 12 + m] = Kz @ (pm.B1[keep] - AMi @ mm.N1) + Ku
+            g[:, nk + 12 + m :] = Kz @ (pm.B0[keep] - AMi @ mm.N0)
             zref = mm.zbar
             mean_stride = max(1, mean_stride)
         else:
             raise ValueError(f"observe = {observe!r}: 'boundary' or 'mean'")
-        return cls(sim, g, lqr.x_ref, lqr.controls, lqr.u_trim, lqr.target_p, lqr.scale, lqr.max_change,
+        return cls(sim, g, lqr.x_ref, lqr.controls, lqr.u_trim, lqr.target_p, lqr.scale, lqr.max_change, keep=keep,
                    mean_stride=mean_stride, zbar_ref=zref)  # fmt: skip
 
     def _launch_feedback(self, state):
