@@ -157,6 +157,24 @@ def test_refusals():
     ros2 = scene.with_overrides({"numerics.integrator": "ros2"})
     with pytest.raises(GradientError, match="numerics.integrator"):
         warpmoth.Simulator(ros2, batch=1).gradients("mean_lift_N", ["wing.span"], periods=1)
+    for bad in (0, -3, 2.5, True, "7"):
+        with pytest.raises(GradientError, match="checkpoint_every"):
+            sim.gradients("mean_lift_N", ["wing.span"], periods=1, checkpoint_every=bad)
+
+
+def test_default_checkpoints_keep_every_state_while_they_fit_in_one_steps_buffers():
+    """Automatic checkpoint spacing: every step (nothing recomputed) while all states together are no larger than
+    one step's tape buffers, ~sqrt(steps) beyond; the stored-memory figures follow."""
+    scene = warpmoth.load_scene("hawkmoth", {"numerics.nodes": 5, "numerics.steps_per_period": 20})
+    sim = warpmoth.Simulator(scene, batch=2, params=DESIGNS)
+    g = sim.gradients("mean_lift_N", ["wing.span"], periods=1)
+    assert g.info["checkpoint_every"] == 1 and g.info["steps"] == 20
+    b = g.info["bytes"]
+    assert b["checkpoints"] == 20 * b["state"] <= b["tape_buffers"]
+    eng = sim._gradient_engine
+    n_fit = b["tape_buffers"] // b["state"]
+    assert eng.default_checkpoint_every(n_fit) == 1
+    assert eng.default_checkpoint_every(n_fit + 1) == int(np.ceil(np.sqrt(n_fit + 1)))
 
 
 @pytest.mark.parametrize("coefficients", ["sinusoidal", "dickinson1999"])

@@ -9,11 +9,12 @@ gradient only: the forward path keeps its non-differentiable build) is taped wit
 time:
 
 1. forward pass: the run from the initial state (the zero-impulse start of free flight included), the period-mean
-   sums accumulated at the records of nonzero weight, the state stored every ``checkpoint_every`` steps (default
-   ~sqrt(steps));
+   sums accumulated at the records of nonzero weight, the state stored every ``checkpoint_every`` steps (default:
+   every step when all the states together take no more memory than one step's tape buffers -- then no segment
+   is recomputed -- else every ~sqrt(steps) steps);
 2. backward pass, per metric: the adjoint of the final state starts at zero and the sums' adjoints at
    d(metric)/d(sum) (the metric is a function of the sums: lift / weight sum, ratios, the norm of the horizontal
-   force); for each segment from the last, its states are recomputed from its checkpoint (no tape), then for each
+   force); for each segment from the last, its inner states are recomputed from its checkpoint (no tape), then for each
    of its steps from the last a fresh tape records that one step (4 sweeps, 3 RK4 stages, the finish: every kernel
    writes its own buffer, nothing is overwritten inside the tape) and the observation of its end state when it is a
    record (sweep with node storage, ``observe``, the internal-wrench sweep, the atomic sums); ``tape.backward`` with
@@ -491,6 +492,14 @@ class GradientEngine:
         set_params(self.sim, params)
         self.refresh()
 
+    def default_checkpoint_every(self, nsteps: int) -> int:
+        """1 (every state kept: the backward pass recomputes nothing) when the nsteps states take no more memory than
+        one step's tape buffers, else ceil(sqrt(nsteps)) (memory ~ sqrt(steps), one recomputation per step)."""
+        b = self.state_bytes(nsteps, 1)
+        if nsteps * b["state"] <= b["tape_buffers"]:
+            return 1
+        return max(1, int(math.ceil(math.sqrt(nsteps))))
+
     def state_bytes(self, nsteps: int, k: int) -> dict[str, int]:
         """Device bytes of the gradient's buffers: per-step tape buffers (with their adjoints), checkpoints and one
         segment's states."""
@@ -592,7 +601,16 @@ class GradientEngine:
         """The forward pass: sums of the period means at the records and the checkpoints (every k steps)."""
         t0 = _time.perf_counter()
         nsteps, rec, wsum = self._schedule(periods, record_every)
-        k = int(checkpoint_every) if checkpoint_every else max(1, int(math.ceil(math.sqrt(nsteps))))
+        if checkpoint_every is None:
+            k = self.default_checkpoint_every(nsteps)
+        elif (
+            isinstance(checkpoint_every, (int, np.integer))
+            and not isinstance(checkpoint_every, bool)
+            and (checkpoint_every >= 1)
+        ):
+            k = int(checkpoint_every)
+        else:
+            raise GradientError(f"checkpoint_every = {checkpoint_every!r}: an integer >= 1 or None (automatic)")
         nseg = -(-nsteps // k)
         if not hasattr(self, "_ck") or len(self._ck) < nseg:
             self._ck = [self._state(False) for _ in range(nseg)]
@@ -672,7 +690,7 @@ class GradientEngine:
             s0 = seg * k
             n = min(k, nsteps - s0)
             _copy_struct(self._seg[0], self._ck[seg])
-            for j in range(n):
+            for j in range(n - 1):  # the inputs of the segment's steps (its end state is the next checkpoint)
                 self._step(self._seg[j], self._seg[j + 1])
             for j in reversed(range(n)):
                 for g in step_grads:  # the adjoints of one step's buffers
