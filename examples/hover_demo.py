@@ -26,6 +26,7 @@ def main(argv=None):
     ap.add_argument("--periods", type=int, default=50)
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--usd-instances", type=int, default=None, help="instances in the USD stages (default all, 0 none)")
+    ap.add_argument("--heading", action="store_true", help="also restore the heading (HoverLQR(heading=True))")
     a = ap.parse_args(argv)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -36,7 +37,7 @@ def main(argv=None):
     sc, x = ft.scenes[0], {k: v[0] for k, v in ft.state.items()}
     fl = linearise(warpmoth.Simulator(sc, batch=25), x)
     t0 = time.perf_counter()
-    ctl = HoverLQR(sc, x)
+    ctl = HoverLQR(sc, x, heading=a.heading)
     t_design = time.perf_counter() - t0
     orbit = reference_orbit(sc, x)
     x0 = perturbed_states(x, a.batch, 2e-3, 2.0)
