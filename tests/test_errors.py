@@ -433,3 +433,26 @@ def test_figures_refuse_bad_periods_and_folders(files, capsys):
     ):
         line = one_line_error(["figures", "hawkmoth", "--out", files / "f"] + argv + TINY[:4], capsys)
         assert needle in line, line
+
+
+def test_gradient_buffers_are_checked_before_they_are_allocated(tiny, monkeypatch):
+    """A gradient whose tape buffers, or whose checkpoints, would not fit is refused with the sizes and what to change,
+    before any buffer of it is allocated (here against a faked host memory on the CPU device)."""
+    sim = warpmoth.Simulator(tiny, batch=8)
+    tape, state = resources.gradient_layout(tiny, "cpu")
+    monkeypatch.setattr(resources, "host_available", lambda: int(8 * tape / 2))
+    with pytest.raises(ResourceError, match=r"gradients of batch = 8: one step's tape buffers need about .* of host "
+                                            r"memory, .* is available: use a smaller batch"):  # fmt: skip
+        sim.gradients("mean_lift_N", ["wing.span"], periods=1)
+    assert getattr(sim, "_gradient_engine", None) is None
+    # the engine fits; then (what is left after it) its checkpoints (every step of two periods: 16 + 2 states) do not
+    from warpmoth.gradients import GradientEngine
+
+    monkeypatch.setattr(resources, "host_available", lambda: 10**12)
+    sim._gradient_engine = GradientEngine(sim)
+    monkeypatch.setattr(resources, "host_available", lambda: int(8 * 10 * state))
+    msg = r"periods = 2, checkpoint_every = 1 \(16 steps\): 18 stored states of .* each need about .*\(a larger "
+    with pytest.raises(ResourceError, match=msg):
+        sim.gradients("mean_lift_N", ["wing.span"], periods=2)
+    g = sim.gradients("mean_lift_N", ["wing.span"], periods=2, checkpoint_every=5)  # 4 + 6 states fit
+    assert np.isfinite(g["wing.span"]).all()

@@ -438,6 +438,9 @@ class GradientEngine:
             mods.append(self.k_gen.module)
         wp.force_load(device=dev, modules=mods, max_workers=len(mods))
         self.compile_time = _time.perf_counter() - t0
+        from . import resources
+
+        resources.check_gradient(sim.scene, self.B, str(dev), 0, "")  # before any buffer is allocated
         self._buffers()
         self.refresh()
 
@@ -612,6 +615,12 @@ class GradientEngine:
         else:
             raise GradientError(f"checkpoint_every = {checkpoint_every!r}: an integer >= 1 or None (automatic)")
         nseg = -(-nsteps // k)
+        from . import resources
+
+        more = max(0, nseg - len(getattr(self, "_ck", []))) + max(0, k + 1 - len(getattr(self, "_seg", [])))
+        if more:  # refused before the run, not by a failed allocation inside it
+            what = f", periods = {periods}, checkpoint_every = {k} ({nsteps} steps)"
+            resources.check_gradient(self.sim.scene, self.B, str(self.device), more, what)
         if not hasattr(self, "_ck") or len(self._ck) < nseg:
             self._ck = [self._state(False) for _ in range(nseg)]
         if not hasattr(self, "_seg") or len(self._seg) < k + 1:

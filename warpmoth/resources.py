@@ -232,6 +232,49 @@ def check_simulator(scene, batch: int, device: str):
         )
 
 
+_gradient_layouts: dict = {}
+
+
+def gradient_layout(scene, device: str = "cpu") -> tuple[float, float]:
+    """Bytes per instance of a gradient engine (warpmoth/gradients.py): one step's tape buffers with their adjoints,
+    and one stored state (checkpoints, segment states), measured on a probe engine of PROBE_BATCH instances."""
+    key = _key(scene, device)
+    if key not in _gradient_layouts:
+        from .gradients import GradientEngine
+        from .simulator import Simulator
+
+        _state.probing = True
+        try:
+            b = GradientEngine(Simulator(scene, batch=PROBE_BATCH, device=device)).state_bytes(1, 1)
+        finally:
+            _state.probing = False
+        _gradient_layouts[key] = (b["tape_buffers"] / PROBE_BATCH, b["state"] / PROBE_BATCH)
+    return _gradient_layouts[key]
+
+
+def check_gradient(scene, batch: int, device: str, states: int, what: str):
+    """Refuse a gradient's buffers before they are allocated: one step's tape buffers (``states`` = 0: the engine)
+    or ``states`` more stored states (the checkpoints of a run, ``what`` names its settings), against the free
+    device memory (CUDA) or the available host memory (CPU)."""
+    if probing() or batch <= PROBE_BATCH:
+        return
+    tape, state = gradient_layout(scene, device)
+    need = batch * (state * states if states else tape + 4 * state)
+    free = device_free(device)
+    if free is not None and need > free:
+        free = device_free(device, reclaim=True)
+    avail = host_available() if free is None else free
+    if need > avail:
+        part = f"{states} stored states of {fmt_bytes(state * batch)} each" if states else "one step's tape buffers"
+        hint = ("simulate fewer periods or store fewer states (a larger checkpoint_every)" if states
+                else "use a smaller batch")  # fmt: skip
+        where = f"{device} has {fmt_bytes(avail)} free" if free is not None else f"{fmt_bytes(avail)} is available"
+        raise ResourceError(
+            f"gradients of batch = {batch}{what}: {part} need about {fmt_bytes(need)} of "
+            f"{'device' if free is not None else 'host'} memory, {where}: {hint}"
+        )
+
+
 def check_schedule(n_records: int, periods, record_every):
     """Refuse a record schedule whose list alone would not fit in host memory (it is built as a list)."""
     if probing():
