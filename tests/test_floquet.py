@@ -70,3 +70,52 @@ def test_trim_free_cli(tmp_path):
     mods = [m["modulus"] for m in doc["floquet"]["modes"]]
     assert sum(abs(m - 1) < 1e-6 for m in mods) >= 4  # position and heading are neutral
     assert warpmoth.load_scene(str(tmp_path / "o" / "trimmed.toml"))["initial.zero_momentum"] is False
+
+
+def test_free_trim_of_several_designs_at_once_equals_each_alone(hawkmoth):
+    """Three designs (span, wing mass) trimmed in one batch, each with its own Levenberg-Marquardt iteration: every
+    design ends where its trim alone ends (1e-9), the written scenes of the two that converge return to their state
+    after a period, and the third (a short wing whose amplitude/offset trim stalls at |e| = 6.6e-4, alone too) is
+    reported unconverged without spoiling the others."""
+    sc = hawkmoth.with_overrides({"numerics.nodes": 6, "numerics.steps_per_period": 80})
+    designs = {"wing.span": np.array([0.055, 0.058, 0.053]), "wing.mass": np.array([9e-5, 1e-4, 8.5e-5])}
+    vary = ["kinematics.flap.amplitude_deg", "kinematics.flap.offset_deg"]
+    ft = trim_free(sc, vary, tol=1e-9, designs=designs)
+    assert list(ft.converged) == [True, True, False] and ft.values.shape == (3, 2) and len(ft.scenes) == 3
+    assert abs(ft.values[0, 0] - ft.values[1, 0]) > 1.0  # the designs need different amplitudes
+    for d in range(3):
+        one = trim_free(sc.with_overrides({k: float(v[d]) for k, v in designs.items()}), vary, tol=1e-9)
+        assert one.converged[0] == ft.converged[d]
+        np.testing.assert_allclose(ft.values[d], one.values[0], rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(ft.state["eta"][d], one.state["eta"][0], rtol=1e-7, atol=1e-12)
+        if not ft.converged[d]:
+            continue
+        sim = warpmoth.Simulator(ft.scenes[d])
+        st = sim.initial_state()
+        x0 = {k: v.astype(np.float64) for k, v in st.numpy().items() if k in ("p", "q", "eta")}
+        sim.advance(st, 80)
+        x1 = {k: v.astype(np.float64) for k, v in st.numpy().items() if k in ("p", "q", "eta")}
+        assert np.abs(reduced(x1, x0) / scales(sim)).max() < 1e-8
+
+
+def test_trim_free_cli_several_designs(tmp_path, capsys):
+    import json
+
+    from warpmoth.cli import main
+
+    toml = tmp_path / "s.toml"
+    toml.write_text(warpmoth.load_scene("hawkmoth", {"numerics.nodes": 6, "numerics.steps_per_period": 80}).to_toml())
+    args = ["trim", str(toml), "--vary", "kinematics.flap.amplitude_deg,kinematics.flap.offset_deg", "--free",
+            "--design", "wing.span=0.055:0.058", "--designs", "2", "--out", str(tmp_path / "o")]  # fmt: skip
+    assert main(args) in (0, None)
+    doc = json.loads((tmp_path / "o" / "trim.json").read_text())
+    assert [d["status"] for d in doc["designs"]] == ["trimmed", "trimmed"]
+    assert [d["design"]["wing.span"] for d in doc["designs"]] == [0.055, 0.058]
+    for d in doc["designs"]:
+        sc = warpmoth.load_scene(str(tmp_path / "o" / d["scene"]))
+        assert sc["wing.span"] == d["design"]["wing.span"] and sc["initial.zero_momentum"] is False
+        assert sum(abs(m["modulus"] - 1) < 1e-6 for m in d["floquet"]["modes"]) >= 4
+    rc = main(["trim", str(toml), "--vary", "kinematics.flap.amplitude_deg", "--free", "--designs", "2",
+               "--out", str(tmp_path / "o2")])  # fmt: skip
+    assert rc == 2
+    assert "--design KEY=LO:HI" in capsys.readouterr().err

@@ -709,7 +709,8 @@ if click is not None:
     @click.option(
         "--free",
         is_flag=True,
-        help="free-flight trim (a periodic orbit, one design) and its Floquet multipliers, in OUT/trim.json",
+        help="free-flight trim (a periodic orbit per design, all designs in one batch) and its Floquet multipliers, "
+        "in OUT/trim.json",
     )
     def trim(scene_name, vary, out, balance, design_vary, designs, bounds, tol, max_iter, sets, device, free):
         """Trim SCENE tethered: values of the --vary keys for which the period-mean support wrench on the held moth
@@ -738,17 +739,26 @@ if click is not None:
             bd[k.strip()] = (lo, hi)
         outdir = make_output_folder(Path(out), "--out")
         if free:
-            if designs != 1 or dv or bal or bd:
-                raise SceneError("--free: one design, without --design, --designs, --balance or --bound")
-            from .floquet import free_trim_document
+            if bal or bd:
+                raise SceneError("--free: without --balance or --bound (every reduced coordinate is balanced)")
+            if designs > 1 and not dv:
+                raise SceneError(f"--free --designs {designs}: give the design parameters with --design KEY=LO:HI")
+            from .floquet import free_trim_documents
 
-            doc, scn = free_trim_document(sc, keys, tol=min(tol, 1e-9), max_iter=max_iter, device=device)
-            atomic_write_text(outdir / "trimmed.toml", scn.to_toml())
-            atomic_write_text(outdir / "trim.json", dumps_strict(doc, indent=2) + "\n")
-            vals = ", ".join(f"{k} = {v:.6g}" for k, v in doc["values"].items())
-            mods = ", ".join(f"{m['modulus']:.4g}" for m in doc["floquet"]["modes"])
-            click.echo(f"{doc['status']}: {vals}; |residual| = {doc['residual_norm']:.2e}; |multipliers| = {mods}")
-            click.echo(f"wrote {outdir / 'trim.json'} and {outdir / 'trimmed.toml'}")
+            docs, scns = free_trim_documents(sc, keys, tol=min(tol, 1e-9), max_iter=max_iter, device=device,
+                                             designs=dv or None)  # fmt: skip
+            for d, (doc, scn) in enumerate(zip(docs, scns)):
+                name = "trimmed.toml" if len(docs) == 1 else f"design_{d}.toml"
+                atomic_write_text(outdir / name, scn.to_toml())
+                doc["scene"] = name
+                vals = ", ".join(f"{k} = {v:.6g}" for k, v in doc["values"].items())
+                mods = ", ".join(f"{m['modulus']:.4g}" for m in doc["floquet"]["modes"])
+                head = f"design {d}: " if len(docs) > 1 else ""
+                click.echo(f"{head}{doc['status']}: {vals}; |residual| = {doc['residual_norm']:.2e}; "
+                           f"|multipliers| = {mods}")  # fmt: skip
+            out_doc = docs[0] if len(docs) == 1 else {"designs": docs}
+            atomic_write_text(outdir / "trim.json", dumps_strict(out_doc, indent=2) + "\n")
+            click.echo(f"wrote {outdir / 'trim.json'} and {len(docs)} trimmed scene(s)")
             return
         res = trim_tethered(sc, keys, dv, designs, bal, bounds=bd, tol=tol, max_iter=max_iter, device=device)
         doc = res.as_dict()

@@ -203,99 +203,133 @@ def trim_free(
     rel: float = 1e-6,
     device: str = "cpu",
     progress=None,
+    designs: dict | None = None,
 ) -> FreeTrim:
-    """A periodic free-flight orbit of one design with zero mean velocity and angular velocity: unknowns the initial
-    twist, roll, pitch and the scene keys ``vary`` (start: the scene's zero-impulse start and values, or ``x0``)."""
+    """Periodic free-flight orbits with zero mean velocity and angular velocity: unknowns the initial twist, roll,
+    pitch and the scene keys ``vary`` (start: each design's zero-impulse start and values, or ``x0`` [n] / [D, n]).
+
+    ``designs``: per-instance scene values of D designs ({key: [D]}, as ``Simulator(params=...)``), all trimmed at
+    once: design d and its 2 (8 + n) perturbed copies are instances of one batch, one period per iteration, and each
+    design has its own Levenberg-Marquardt iteration (damping, acceptance, convergence)."""
     from .simulator import Simulator
     from .trim import set_params
 
     vary = tuple(vary)
     n = len(vary)
     sc = scene.with_overrides({"thorax.mode": "free"})
+    dp = {k: np.atleast_1d(np.asarray(v, dtype=np.float64)) for k, v in (designs or {}).items()}
+    D = max([len(v) for v in dp.values()], default=1)
     nu = 8 + n
     stride = 2 * nu + 1
-    sim = Simulator(sc, batch=stride, device=device)
-    base = Simulator(sc, batch=1, device=device)
+    rep = {k: np.repeat(np.broadcast_to(v, (D,)), stride) for k, v in dp.items()}  # instance d * stride + j
+    sim = Simulator(sc, batch=D * stride, device=device, params=rep or None)
+    base = Simulator(sc, batch=D, device=device, params=dp or None)
     x_init = state_of_scene(base)
-    eul0 = euler_from_quat(x_init["q"][0])
-    s12 = scales(base)[0]
-    keys0 = np.array([float(sc[k]) for k in vary]) if x0 is None else np.asarray(x0, dtype=np.float64)
+    eul0 = euler_from_quat(x_init["q"])  # [D, 3]
+    s12 = scales(base)  # [D, 12]
+    if x0 is None:
+        keys0 = np.stack([base.model.value(k).astype(np.float64) for k in vary], 1) if n else np.zeros((D, 0))
+    else:
+        keys0 = np.broadcast_to(np.asarray(x0, dtype=np.float64), (D, n)).copy()
     # unknowns (scaled): V / (l w), Omega / w, roll, pitch, keys (scene units)
-    u = np.concatenate([x_init["eta"][0] / s12[6:], eul0[:2], keys0])
-    yaw0 = eul0[2]
-    pos0 = x_init["p"][0]
-    hstep = np.concatenate([np.full(8, rel), 1e-4 * np.maximum(np.abs(keys0), 1.0)])
+    u = np.concatenate([x_init["eta"] / s12[:, 6:], eul0[:, :2], keys0], 1)  # [D, nu]
+    yaw0 = eul0[:, 2]
+    pos0 = x_init["p"]
+    hstep = np.concatenate([np.full((D, 8), rel), 1e-4 * np.maximum(np.abs(keys0), 1.0)], 1)
     phi = PeriodMap(sim)
+    s_rep = np.repeat(s12, stride, axis=0)
 
-    def states(U):
-        eta = U[:, :6] * s12[6:]
-        q = np.stack([euler_zyx_to_quat(r, p, yaw0) for r, p in U[:, 6:8]])
-        return {"p": np.broadcast_to(pos0, (len(U), 3)).copy(), "q": q, "eta": eta}
+    def states(U, d_of):
+        eta = U[:, :6] * s12[d_of, 6:]
+        q = np.stack([euler_zyx_to_quat(r, p, y) for (r, p), y in zip(U[:, 6:8], yaw0[d_of])])
+        return {"p": pos0[d_of].copy(), "q": q, "eta": eta}
+
+    d_all = np.repeat(np.arange(D), stride)
 
     def evaluate(uv):
-        U = np.repeat(uv[None], stride, axis=0)
+        """Residuals [D, 12], Jacobians [D, 12, nu] and ok [D] at the points uv [D, nu]."""
+        U = np.repeat(uv, stride, axis=0).reshape(D, stride, nu)
         for j in range(nu):
-            U[1 + 2 * j, j] += hstep[j]
-            U[2 + 2 * j, j] -= hstep[j]
-        set_params(sim, {k: U[:, 8 + j] for j, k in enumerate(vary)} or None)
-        x = states(U)
+            U[:, 1 + 2 * j, j] += hstep[:, j]
+            U[:, 2 + 2 * j, j] -= hstep[:, j]
+        U = U.reshape(D * stride, nu)
+        set_params(sim, {**rep, **{k: U[:, 8 + j] for j, k in enumerate(vary)}} or None)
+        x = states(U, d_all)
         y = phi(x)
-        e = reduced(y, x) / s12
-        J = np.stack([(e[1 + 2 * j] - e[2 + 2 * j]) / (2 * hstep[j]) for j in range(nu)], axis=1)
-        return e[0], J, bool((phi.status == 0).all() and np.isfinite(e).all())
+        e = (reduced(y, x) / s_rep).reshape(D, stride, 12)
+        J = np.stack([(e[:, 1 + 2 * j] - e[:, 2 + 2 * j]) / (2 * hstep[:, j, None]) for j in range(nu)], axis=2)
+        ok = (phi.status.reshape(D, stride) == 0).all(1) & np.isfinite(e).all(axis=(1, 2))
+        return e[:, 0], J, ok
 
     e, J, ok = evaluate(u)
-    lam = 1e-3
-    history = [float(np.linalg.norm(e))]
-    it = 0
+    lam = np.full(D, 1e-3)
+    active = ok & (np.linalg.norm(e, axis=1) > tol)
+    iters = np.zeros(D, dtype=np.int64)
+    history = [np.linalg.norm(e, axis=1)]
     for it in range(1, max_iter + 1):
-        if np.linalg.norm(e) <= tol or not ok:
+        if not active.any():
             break
-        JtJ = J.T @ J
-        step = -np.linalg.solve(JtJ + lam * np.diag(np.maximum(np.diag(JtJ), 1e-30)), J.T @ e)
-        et, Jt, okt = evaluate(u + step)
-        if okt and np.linalg.norm(et) < np.linalg.norm(e):
-            u, e, J, lam = u + step, et, Jt, lam / 3
-        else:
-            lam *= 5
-            if lam > 1e10:
-                break
-        history.append(float(np.linalg.norm(e)))
+        step = np.zeros_like(u)
+        for d in np.nonzero(active)[0]:
+            JtJ = J[d].T @ J[d]
+            step[d] = -np.linalg.solve(JtJ + lam[d] * np.diag(np.maximum(np.diag(JtJ), 1e-30)), J[d].T @ e[d])
+        et, Jt, okt = evaluate(u + step)  # inactive designs re-evaluated at their own point (step 0)
+        better = active & okt & (np.linalg.norm(et, axis=1) < np.linalg.norm(e, axis=1))
+        u[better], e[better], J[better] = u[better] + step[better], et[better], Jt[better]
+        lam = np.where(better, lam / 3, np.where(active, lam * 5, lam))
+        iters[active] = it
+        active = active & (np.linalg.norm(e, axis=1) > tol) & (lam <= 1e10)
+        history.append(np.linalg.norm(e, axis=1))
         if progress is not None:
-            progress(it, history[-1])
-    x = states(u[None])
-    eul = np.degrees(np.array([u[6], u[7], yaw0]))
-    over = {k: float(u[8 + j]) for j, k in enumerate(vary)}
-    over.update({"initial.twist": [float(v) for v in x["eta"][0]], "initial.euler_deg": [float(v) for v in eul],
-                 "initial.zero_momentum": False})  # fmt: skip
-    return FreeTrim(vary, u[None, 8:], x, eul[None], e[None], np.array([np.linalg.norm(e) <= tol]),
-                    np.array([it]), [scene.with_overrides(over)], history)  # fmt: skip
+            progress(it, float(np.max(history[-1])))
+    x = states(u, np.arange(D))
+    eul = np.degrees(np.concatenate([u[:, 6:8], yaw0[:, None]], 1))
+    scenes = []
+    for d in range(D):
+        over = {k: float(v[d]) for k, v in dp.items()}
+        over.update({k: float(u[d, 8 + j]) for j, k in enumerate(vary)})
+        over.update({"initial.twist": [float(v) for v in x["eta"][d]], "initial.euler_deg": [float(v) for v in eul[d]],
+                     "initial.zero_momentum": False})  # fmt: skip
+        scenes.append(scene.with_overrides(over))
+    conv = np.linalg.norm(e, axis=1) <= tol
+    return FreeTrim(vary, u[:, 8:], x, eul, e, conv, iters, scenes, history)
+
+
+def free_trim_documents(scene: Scene, vary, tol=1e-9, max_iter=30, device="cpu", designs: dict | None = None):
+    """Free trim of every design (one batch, :func:`trim_free`) + the Floquet analysis of each orbit: the JSON
+    documents of ``warpmoth trim --free`` and the trimmed scenes, one per design."""
+    from .simulator import Simulator
+
+    ft = trim_free(scene, vary, tol=tol, max_iter=max_iter, device=device, designs=designs)
+    docs = []
+    for d, scn in enumerate(ft.scenes):
+        F = linearise(Simulator(scn, batch=25, device=device), {k: v[d] for k, v in ft.state.items()})
+        modes = [{"multiplier": [m["multiplier"].real, m["multiplier"].imag], "modulus": m["modulus"],
+                  "dominant": m["dominant"]} for m in F.describe()]  # fmt: skip
+        doc = {
+            "status": "trimmed" if ft.converged[d] else "not trimmed",
+            "values": {k: float(ft.values[d, j]) for j, k in enumerate(vary)},
+            "initial_twist": [float(v) for v in ft.state["eta"][d]],
+            "initial_euler_deg": [float(v) for v in ft.euler_deg[d]],
+            "residual": {n: float(v) for n, v in zip(NAMES, ft.residual[d])},
+            "residual_norm": float(np.linalg.norm(ft.residual[d])),
+            "residual_definition": "reduced coordinates of x(T) relative to x(0): dp / span, rotation vector, "
+            "dV / (span omega), dOmega / omega",
+            "iterations": int(ft.iterations[d]),
+            "floquet": {
+                "coordinates": list(NAMES),
+                "modes": modes,
+                "unstable": int(sum(m["modulus"] > 1 + 1e-6 for m in modes)),
+                "matrix": F.A.tolist(),
+            },  # fmt: skip
+        }
+        if designs:
+            doc["design"] = {k: float(np.broadcast_to(v, (len(ft.scenes),))[d]) for k, v in designs.items()}
+        docs.append(doc)
+    return docs, ft.scenes
 
 
 def free_trim_document(scene: Scene, vary, tol=1e-9, max_iter=30, device="cpu") -> tuple[dict, Scene]:
-    """Free trim + Floquet analysis of the orbit, as the JSON document of ``warpmoth trim --free``."""
-    from .simulator import Simulator
-
-    ft = trim_free(scene, vary, tol=tol, max_iter=max_iter, device=device)
-    scn = ft.scenes[0]
-    F = linearise(Simulator(scn, batch=25, device=device), {k: v[0] for k, v in ft.state.items()})
-    modes = [{"multiplier": [m["multiplier"].real, m["multiplier"].imag], "modulus": m["modulus"],
-              "dominant": m["dominant"]} for m in F.describe()]  # fmt: skip
-    doc = {
-        "status": "trimmed" if ft.converged[0] else "not trimmed",
-        "values": {k: float(ft.values[0, j]) for j, k in enumerate(vary)},
-        "initial_twist": [float(v) for v in ft.state["eta"][0]],
-        "initial_euler_deg": [float(v) for v in ft.euler_deg[0]],
-        "residual": {n: float(v) for n, v in zip(NAMES, ft.residual[0])},
-        "residual_norm": float(np.linalg.norm(ft.residual[0])),
-        "residual_definition": "reduced coordinates of x(T) relative to x(0): dp / span, rotation vector, "
-        "dV / (span omega), dOmega / omega",
-        "iterations": int(ft.iterations[0]),
-        "floquet": {
-            "coordinates": list(NAMES),
-            "modes": modes,
-            "unstable": int(sum(m["modulus"] > 1 + 1e-6 for m in modes)),
-            "matrix": F.A.tolist(),
-        },  # fmt: skip
-    }
-    return doc, scn
+    """Free trim + Floquet analysis of the orbit of one design, as the JSON document of ``warpmoth trim --free``."""
+    docs, scenes = free_trim_documents(scene, vary, tol, max_iter, device)
+    return docs[0], scenes[0]

@@ -317,8 +317,8 @@ class ScanSpec:
             bad(f"max_iter = {short_repr(mi)}: must be an integer >= 1")
         mode = t.get("mode", "tethered")
         if mode not in TRIM_MODES:
-            bad(f"mode = {short_repr(mode)}: must be 'tethered' (free-flight trim is one design at a time: "
-                "warpmoth trim SCENE --free)")  # fmt: skip
+            bad(f"mode = {short_repr(mode)}: must be 'tethered' (free-flight trims of many designs: warpmoth "
+                "trim SCENE --free --design KEY=LO:HI --designs N)")  # fmt: skip
 
     def trim_settings(self) -> dict | None:
         """The ``[trim]`` table with its defaults filled in (None without one)."""
