@@ -119,3 +119,18 @@ def test_trim_free_cli_several_designs(tmp_path, capsys):
                "--out", str(tmp_path / "o2")])  # fmt: skip
     assert rc == 2
     assert "--design KEY=LO:HI" in capsys.readouterr().err
+
+
+def test_batched_multipliers_equal_linearise_per_design(hawkmoth):
+    """floquet_multipliers (all designs in one batch) = linearise of each design alone."""
+    from warpmoth.floquet import floquet_multipliers
+
+    sc = hawkmoth.with_overrides({"numerics.nodes": 6, "numerics.steps_per_period": 80})
+    designs = {"wing.span": np.array([0.055, 0.058])}
+    x = state_of_scene(warpmoth.Simulator(sc, batch=2, params=designs))
+    mu = floquet_multipliers(sc, x, designs)
+    for d in range(2):
+        one = linearise(warpmoth.Simulator(sc.with_overrides({"wing.span": float(designs["wing.span"][d])}), batch=25),
+                        {k: v[d] for k, v in x.items()})  # fmt: skip
+        np.testing.assert_allclose(np.abs(mu[d]), np.abs(one.multipliers), rtol=1e-9)
+    assert np.abs(mu).max() > 1.01  # not trivial: the untrimmed start is far from neutral

@@ -116,7 +116,8 @@ def test_a_scan_without_trim_keeps_its_fingerprint():
     "trim, msg",
     [
         ({"vary": ["wing.span"]}, "also a scan parameter"),
-        ({"vary": [AMP], "mode": "free"}, "must be 'tethered'"),
+        ({"vary": [AMP], "mode": "flying"}, "must be one of 'tethered', 'free'"),
+        ({"vary": [AMP], "mode": "free", "bounds": {AMP: [20.0, 70.0]}}, "no 'balance' or 'bounds'"),
         ({"vary": [AMP], "balance": ["lift"]}, "balance"),
         ({"vary": [AMP], "bounds": {AMP: [70.0, 20.0]}}, "lo < hi"),
         ({"vary": [AMP], "bounds": {"wing.stroke_plane_deg": [0.0, 1.0]}}, "not one of the varied keys"),
@@ -146,3 +147,28 @@ def test_trim_scan_from_toml_on_the_command_line(tmp_path, capsys):
     assert "2 designs (2 ok, 1 can hover)" in capsys.readouterr().out
     ds = warpmoth.scan.open_scan(tmp_path / "s.zarr")
     assert list(ds["trim_status"].values) == [1, 0]
+
+
+def test_free_trim_scan_finds_each_designs_orbit_and_its_stability(tmp_path):
+    """mode = "free": every design of the batch is trimmed to a periodic free-flight orbit at once (= trim_free of the
+    design alone), its Floquet multipliers are stored, and the metrics are those of the orbit: flying it from its
+    start, the period-mean lift equals the weight (zero mean momentum change, exact in the step limit; with the
+    smooth sinusoidal fits the sampled RK4 mean is 1.0e-5 off at 80 steps per period, 8e-8 at 160; with the Dickinson
+    fits' lift jumps 2e-4 at 80; every step recorded)."""
+    from warpmoth.floquet import linearise, trim_free
+
+    over = {"numerics.nodes": 6, "numerics.steps_per_period": 160, "aerodynamics.coefficients": "sinusoidal"}
+    vary = [AMP, "kinematics.flap.offset_deg"]
+    spec = ScanSpec.from_dict({"scene": "hawkmoth", "periods": 1, "overrides": over, "record_every": 1,
+                               "parameters": {"wing.span": {"values": [0.055, 0.058]}},
+                               "trim": {"vary": vary, "mode": "free", "tol": 1e-9}})  # fmt: skip
+    ds = run_scan(spec, tmp_path / "f.zarr")
+    assert (ds["status"].values == 0).all() and (ds["trim_status"].values == 0).all()
+    np.testing.assert_allclose(ds["lift_to_weight"].values, 1.0, atol=1e-6)
+    sc = warpmoth.load_scene("hawkmoth", over)
+    for i, span in enumerate(ds["wing.span"].values):
+        one = trim_free(sc.with_overrides({"wing.span": float(span)}), vary, tol=1e-9)
+        np.testing.assert_allclose([ds[f"trimmed:{k}"].values[i] for k in vary], one.values[0], rtol=1e-9, atol=1e-12)
+        F = linearise(warpmoth.Simulator(one.scenes[0], batch=25), {k: v[0] for k, v in one.state.items()})
+        assert abs(ds["floquet_max_modulus"].values[i] - np.abs(F.multipliers).max()) < 1e-8
+        assert ds["floquet_unstable_modes"].values[i] == int((np.abs(F.multipliers) > 1 + 1e-6).sum()) >= 1

@@ -180,6 +180,33 @@ def linearise(sim, x_ref: dict[str, np.ndarray], rel: float = 1e-6) -> Floquet:
     return Floquet(A, mu[order], V[:, order], drift, T, ref, scales(sim)[0])
 
 
+def floquet_multipliers(scene: Scene, states: dict, designs: dict | None = None, rel: float = 1e-6,
+                        device: str = "cpu") -> np.ndarray:  # fmt: skip
+    """[D, 12] Floquet multipliers (by decreasing modulus) about D states (dicts of [D, 3], [D, 4], [D, 6]) of D
+    designs (per-instance scene values {key: [D]}), all in one batch of 25 D instances: :func:`linearise` per design
+    (the same central differences), one period."""
+    from .simulator import Simulator
+
+    D = len(np.asarray(states["p"]))
+    dp = {k: np.repeat(np.broadcast_to(np.asarray(v, dtype=np.float64), (D,)), 25) for k, v in (designs or {}).items()}
+    sim = Simulator(scene.with_overrides({"thorax.mode": "free"}), batch=25 * D, device=device, params=dp or None)
+    h = rel * scales(sim).reshape(D, 25, 12)[:, 0]  # [D, 12]
+    Z = np.zeros((D, 25, 12))
+    for j in range(12):
+        Z[:, 1 + 2 * j, j] = h[:, j]
+        Z[:, 2 + 2 * j, j] = -h[:, j]
+    ref = {k: np.repeat(np.asarray(v, dtype=np.float64), 25, axis=0) for k, v in states.items()}
+    y = PeriodMap(sim)(from_reduced(Z.reshape(D * 25, 12), ref))
+    y0 = {k: np.repeat(v.reshape((D, 25) + v.shape[1:])[:, 0], 25, axis=0) for k, v in y.items()}
+    zy = reduced(y, y0).reshape(D, 25, 12)
+    out = np.zeros((D, 12), dtype=complex)
+    for d in range(D):
+        A = np.stack([(zy[d, 1 + 2 * j] - zy[d, 2 + 2 * j]) / (2 * h[d, j]) for j in range(12)], axis=1)
+        mu = np.linalg.eigvals(A)
+        out[d] = mu[np.argsort(-np.abs(mu))]
+    return out
+
+
 # ---------------------------------------------------------------- free-flight trim
 @dataclass
 class FreeTrim:

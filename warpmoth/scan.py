@@ -81,7 +81,13 @@ SPEC_KEYS = {
     "trim",
 }
 TRIM_KEYS = {"vary", "balance", "bounds", "tol", "max_iter", "mode"}
-TRIM_MODES = ("tethered",)
+TRIM_MODES = ("tethered", "free")
+# trim_status codes of free-flight trims (tethered trims: warpmoth.trim.REASON_CODES)
+FREE_TRIM_CODES = {
+    0: "trimmed: a periodic free-flight orbit (zero mean velocity and rotation)",
+    5: "diverged, or the values were refused by the scene rules",
+    6: "no periodic orbit found (the iteration stalled or reached max_iter)",
+}
 
 
 def _is_number(x) -> bool:
@@ -317,8 +323,9 @@ class ScanSpec:
             bad(f"max_iter = {short_repr(mi)}: must be an integer >= 1")
         mode = t.get("mode", "tethered")
         if mode not in TRIM_MODES:
-            bad(f"mode = {short_repr(mode)}: must be 'tethered' (free-flight trims of many designs: warpmoth "
-                "trim SCENE --free --design KEY=LO:HI --designs N)")  # fmt: skip
+            bad(f"mode = {short_repr(mode)}: must be one of {', '.join(repr(m) for m in TRIM_MODES)}")
+        if mode == "free" and ("balance" in t or "bounds" in t):
+            bad("mode = 'free': no 'balance' or 'bounds' (a periodic orbit balances all 12 reduced coordinates)")
 
     def trim_settings(self) -> dict | None:
         """The ``[trim]`` table with its defaults filled in (None without one)."""
@@ -404,6 +411,8 @@ def trim_variables(spec: ScanSpec) -> dict[str, dict[str, str]]:
     from .result import param_units
     from .trim import COMPONENTS
 
+    if t["mode"] == "free":
+        return free_trim_variables(t)
     out = {
         "trim_status": {"units": "1", "dtype": "int64", "long_name": "0 trimmed (can hover); else cannot hover: "
                         + "; ".join(f"{k} {v}" for k, v in trim_reasons().items() if k)},  # fmt: skip
@@ -428,6 +437,27 @@ def trim_variables(spec: ScanSpec) -> dict[str, dict[str, str]]:
     return out
 
 
+def free_trim_variables(t: dict) -> dict[str, dict[str, str]]:
+    """The per-design variables of a free-flight ``[trim]`` scan (mode = "free", warpmoth/floquet.py)."""
+    from .result import param_units
+
+    out = {
+        "trim_status": {"units": "1", "dtype": "int64",
+                        "long_name": "; ".join(f"{k} {v}" for k, v in FREE_TRIM_CODES.items())},
+        "trim_iterations": {"units": "1", "dtype": "int64", "long_name": "Levenberg-Marquardt iterations"},
+        "trim_residual_norm": {"units": "1", "dtype": "float64",
+                               "long_name": "norm of the scaled reduced coordinates of x(T) relative to x(0)"},
+        "floquet_max_modulus": {"units": "1", "dtype": "float64",
+                                "long_name": "largest |Floquet multiplier| of the orbit (> 1: unstable)"},
+        "floquet_unstable_modes": {"units": "1", "dtype": "int64",
+                                   "long_name": "number of Floquet multipliers with |mu| > 1 + 1e-6"},
+    }  # fmt: skip
+    for k in t["vary"]:
+        out[f"trimmed:{k}"] = {"units": param_units(k), "dtype": "float64",
+                               "long_name": f"trimmed value of {k} (the metrics are at these values)"}  # fmt: skip
+    return out
+
+
 def trim_reasons() -> dict[int, str]:
     """``trim_status`` code -> meaning (warpmoth.trim.REASON_CODES)."""
     from .trim import REASON_CODES
@@ -442,6 +472,8 @@ def trim_designs(spec: ScanSpec, params: dict[str, np.ndarray], ok: np.ndarray, 
     from .trim import COMPONENTS, trim_tethered
 
     t = spec.trim_settings()
+    if t["mode"] == "free":
+        return free_trim_designs(spec, params, ok, device)
     n = len(ok)
     out = {k: np.full(n, np.nan) for k, v in trim_variables(spec).items() if v["dtype"] == "float64"}
     out["trim_status"] = np.full(n, 5, dtype=np.int64)
@@ -552,13 +584,18 @@ def run_designs(
         for k in spec.trim_settings()["vary"]:
             v = trimmed[f"trimmed:{k}"]
             params[k] = np.where(np.isfinite(v), v, float(base[k]))
+        if spec.trim_settings()["mode"] == "free":  # the metrics of the orbit: free flight from its start
+            base = base.with_overrides({"thorax.mode": "free", "initial.zero_momentum": False})
+            params["initial.twist"] = trimmed.pop("_initial.twist")
+            params["initial.euler_deg"] = trimmed.pop("_initial.euler_deg")
     sim = Simulator(base, batch=n, device=device, params=params)
     too_stiff = np.zeros(n, dtype=bool)
     if sim.model.passive and sim.integrator == "rk4":  # designs the RK4 step cannot integrate: not simulated
         too_stiff = (sim.min_steps_per_period() > steps) & valid
         if too_stiff.any():
             params = {
-                k: np.where(too_stiff, float(base[k]) if base[k] != "auto" else 0.0, v) for k, v in params.items()
+                k: v if np.ndim(v) != 1 else np.where(too_stiff, float(base[k]) if base[k] != "auto" else 0.0, v)
+                for k, v in params.items()
             }
             sim = Simulator(base, batch=n, device=device, params=params)
     m = sim.run_metrics(periods=spec.periods, record_every=rec, progress=cb)
@@ -572,6 +609,46 @@ def run_designs(
     out["status"] = status
     if trimmed is not None:
         out.update(trimmed)
+    return out
+
+
+def free_trim_designs(spec: ScanSpec, params: dict[str, np.ndarray], ok: np.ndarray, device: str) -> dict:
+    """Free-flight trim of the designs ``ok`` of one batch (all in one batched run, :func:`warpmoth.floquet.trim_free`)
+    and the Floquet multipliers of each orbit (:func:`warpmoth.floquet.floquet_multipliers`); the free-trim variables
+    per design, and under ``"_initial.twist"`` / ``"_initial.euler_deg"`` the orbit's start for the metric run."""
+    from .floquet import floquet_multipliers, trim_free
+
+    t = spec.trim_settings()
+    n = len(ok)
+    out = {k: np.full(n, np.nan) for k, v in free_trim_variables(t).items() if v["dtype"] == "float64"}
+    out["trim_status"] = np.full(n, 5, dtype=np.int64)
+    out["trim_iterations"] = np.zeros(n, dtype=np.int64)
+    out["floquet_unstable_modes"] = np.zeros(n, dtype=np.int64)
+    out["_initial.twist"] = np.zeros((n, 6))
+    out["_initial.euler_deg"] = np.zeros((n, 3))
+    idx = np.nonzero(ok)[0]
+    if len(idx) == 0:
+        return out
+    sub = {k: np.asarray(v)[idx] for k, v in params.items()}
+    start = {k: np.full(len(idx), float(spec._base[k])) for k in t["vary"]}  # the designs' count, also without params
+    ft = trim_free(spec._base, t["vary"], tol=min(t["tol"], 1e-9), max_iter=t["max_iter"], device=device,
+                   designs={**start, **sub})  # fmt: skip
+    fin = np.isfinite(ft.residual).all(1) & np.isfinite(ft.state["eta"]).all(1)
+    out["trim_status"][idx] = np.where(ft.converged, 0, np.where(fin, 6, 5))
+    out["trim_iterations"][idx] = ft.iterations
+    out["trim_residual_norm"][idx] = np.linalg.norm(ft.residual, axis=1)
+    for j, k in enumerate(ft.vary):
+        out[f"trimmed:{k}"][idx] = ft.values[:, j]
+    out["_initial.twist"][idx] = np.where(fin[:, None], ft.state["eta"], 0.0)
+    out["_initial.euler_deg"][idx] = np.where(fin[:, None], ft.euler_deg, 0.0)
+    conv = np.nonzero(ft.converged)[0]
+    if len(conv):  # stability of the orbits found
+        states = {k: v[conv] for k, v in ft.state.items()}
+        des = {k: v[conv] for k, v in sub.items()}
+        des.update({k: ft.values[conv, j] for j, k in enumerate(ft.vary)})
+        mu = np.abs(floquet_multipliers(spec._base, states, des, device=device))
+        out["floquet_max_modulus"][idx[conv]] = mu.max(1)
+        out["floquet_unstable_modes"][idx[conv]] = (mu > 1 + 1e-6).sum(1)
     return out
 
 
@@ -1001,7 +1078,9 @@ def store_attributes(spec: ScanSpec, names: list[str], device: str | None) -> di
             {
                 "trim_variables": list(trim_variables(spec)),
                 "trim": json.dumps(spec.trim_settings()),
-                "trim_status_codes": json.dumps(trim_reasons()),
+                "trim_status_codes": json.dumps(
+                    FREE_TRIM_CODES if spec.trim_settings()["mode"] == "free" else trim_reasons()
+                ),
             }
             if spec.trim is not None
             else {}
