@@ -408,7 +408,6 @@ def trim_variables(spec: ScanSpec) -> dict[str, dict[str, str]]:
     t = spec.trim_settings()
     if t is None:
         return {}
-    from .result import param_units
     from .trim import COMPONENTS
 
     if t["mode"] == "free":
@@ -431,15 +430,21 @@ def trim_variables(spec: ScanSpec) -> dict[str, dict[str, str]]:
         u = "W" if c[0] == "f" else "W span"
         what = f"period-mean support wrench {c} / ({u}) at the trimmed values"
         out[f"trim_residual_{c}"] = {"units": "1", "dtype": "float64", "long_name": what}
-    for k in t["vary"]:
-        out[f"trimmed:{k}"] = {"units": param_units(k), "dtype": "float64",
-                               "long_name": f"trimmed value of {k} (the metrics are at these values)"}  # fmt: skip
+    out.update(_trimmed_value_variables(t["vary"]))
     return out
+
+
+def _trimmed_value_variables(vary) -> dict[str, dict[str, str]]:
+    """``trimmed:KEY`` of every varied key (both trim modes)."""
+    from .result import param_units
+
+    return {f"trimmed:{k}": {"units": param_units(k), "dtype": "float64",
+                             "long_name": f"trimmed value of {k} (the metrics are at these values)"}
+            for k in vary}  # fmt: skip
 
 
 def free_trim_variables(t: dict) -> dict[str, dict[str, str]]:
     """The per-design variables of a free-flight ``[trim]`` scan (mode = "free", warpmoth/floquet.py)."""
-    from .result import param_units
 
     out = {
         "trim_status": {"units": "1", "dtype": "int64",
@@ -452,9 +457,7 @@ def free_trim_variables(t: dict) -> dict[str, dict[str, str]]:
         "floquet_unstable_modes": {"units": "1", "dtype": "int64",
                                    "long_name": "number of Floquet multipliers with |mu| > 1 + 1e-6"},
     }  # fmt: skip
-    for k in t["vary"]:
-        out[f"trimmed:{k}"] = {"units": param_units(k), "dtype": "float64",
-                               "long_name": f"trimmed value of {k} (the metrics are at these values)"}  # fmt: skip
+    out.update(_trimmed_value_variables(t["vary"]))
     return out
 
 
