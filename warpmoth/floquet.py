@@ -154,6 +154,24 @@ class Floquet:
         return out
 
 
+def _period_map_jacobians(sim, refs: dict[str, np.ndarray], rel: float):
+    """dPhi/dz about D reference states (dicts of [D, 3], [D, 4], [D, 6]) on a Simulator of 25 D instances (design d:
+    instances 25 d ... 25 d + 24, the reference and its 24 central-difference copies, steps rel x the coordinate
+    scales), one period: A [D, 12, 12] and Phi of each reference (dict of [D, ...])."""
+    D = len(refs["p"])
+    h = rel * scales(sim).reshape(D, 25, 12)[:, 0]  # [D, 12]
+    Z = np.zeros((D, 25, 12))
+    for j in range(12):
+        Z[:, 1 + 2 * j, j] = h[:, j]
+        Z[:, 2 + 2 * j, j] = -h[:, j]
+    ref = {k: np.repeat(np.asarray(v, dtype=np.float64), 25, axis=0) for k, v in refs.items()}
+    y = PeriodMap(sim)(from_reduced(Z.reshape(D * 25, 12), ref))
+    y0 = {k: v.reshape((D, 25) + v.shape[1:])[:, 0] for k, v in y.items()}
+    zy = reduced(y, {k: np.repeat(v, 25, axis=0) for k, v in y0.items()}).reshape(D, 25, 12)
+    A = np.stack([(zy[:, 1 + 2 * j] - zy[:, 2 + 2 * j]) / (2 * h[:, j, None]) for j in range(12)], axis=2)
+    return A, y0
+
+
 def linearise(sim, x_ref: dict[str, np.ndarray], rel: float = 1e-6) -> Floquet:
     """Floquet analysis about the state x_ref (dicts of [3], [4], [6]) of the scene of ``sim`` (a Simulator of batch
     25 whose instances share the scene): A = dPhi/dz by central differences with steps rel x the coordinate scales."""
@@ -161,22 +179,13 @@ def linearise(sim, x_ref: dict[str, np.ndarray], rel: float = 1e-6) -> Floquet:
         raise SceneError(
             f"linearise: needs a Simulator of batch 25 (reference + 24 perturbations), got {sim.model.batch}"
         )
-    h = rel * scales(sim)[0]
-    Z = np.zeros((25, 12))
-    for j in range(12):
-        Z[1 + 2 * j, j] = h[j]
-        Z[2 + 2 * j, j] = -h[j]
     ref = {k: np.asarray(v, dtype=np.float64) for k, v in x_ref.items()}
-    xs = from_reduced(Z, {k: np.broadcast_to(v, (25,) + v.shape) for k, v in ref.items()})
-    phi = PeriodMap(sim)
-    y = phi(xs)
-    y0 = {k: v[0] for k, v in y.items()}
-    zy = reduced(y, {k: np.broadcast_to(v, y[k].shape) for k, v in y0.items()})
-    A = np.stack([(zy[1 + 2 * j] - zy[2 + 2 * j]) / (2 * h[j]) for j in range(12)], axis=1)
+    A, y0 = _period_map_jacobians(sim, {k: v[None] for k, v in ref.items()}, rel)
+    A = A[0]
     mu, V = np.linalg.eig(A)
     order = np.argsort(-np.abs(mu))
     T = float(1.0 / sim.model.frequency[0])
-    drift = reduced({k: v[None] for k, v in y0.items()}, {k: v[None] for k, v in ref.items()})[0]
+    drift = reduced(y0, {k: v[None] for k, v in ref.items()})[0]
     return Floquet(A, mu[order], V[:, order], drift, T, ref, scales(sim)[0])
 
 
@@ -190,21 +199,9 @@ def floquet_multipliers(scene: Scene, states: dict, designs: dict | None = None,
     D = len(np.asarray(states["p"]))
     dp = {k: np.repeat(np.broadcast_to(np.asarray(v, dtype=np.float64), (D,)), 25) for k, v in (designs or {}).items()}
     sim = Simulator(scene.with_overrides({"thorax.mode": "free"}), batch=25 * D, device=device, params=dp or None)
-    h = rel * scales(sim).reshape(D, 25, 12)[:, 0]  # [D, 12]
-    Z = np.zeros((D, 25, 12))
-    for j in range(12):
-        Z[:, 1 + 2 * j, j] = h[:, j]
-        Z[:, 2 + 2 * j, j] = -h[:, j]
-    ref = {k: np.repeat(np.asarray(v, dtype=np.float64), 25, axis=0) for k, v in states.items()}
-    y = PeriodMap(sim)(from_reduced(Z.reshape(D * 25, 12), ref))
-    y0 = {k: np.repeat(v.reshape((D, 25) + v.shape[1:])[:, 0], 25, axis=0) for k, v in y.items()}
-    zy = reduced(y, y0).reshape(D, 25, 12)
-    out = np.zeros((D, 12), dtype=complex)
-    for d in range(D):
-        A = np.stack([(zy[d, 1 + 2 * j] - zy[d, 2 + 2 * j]) / (2 * h[d, j]) for j in range(12)], axis=1)
-        mu = np.linalg.eigvals(A)
-        out[d] = mu[np.argsort(-np.abs(mu))]
-    return out
+    A, _ = _period_map_jacobians(sim, states, rel)
+    mu = np.linalg.eigvals(A)  # [D, 12]
+    return np.take_along_axis(mu, np.argsort(-np.abs(mu), axis=1), axis=1)
 
 
 # ---------------------------------------------------------------- free-flight trim
