@@ -347,7 +347,7 @@ def test_the_schedule_is_refused_before_it_is_built(tiny, monkeypatch):
 
 def test_device_memory_is_checked_on_cuda(tiny, monkeypatch):
     """On a CUDA device the buffers are compared with its free memory (here faked on the CPU device)."""
-    monkeypatch.setattr(resources, "device_free", lambda device, reclaim=False: 10**6)
+    monkeypatch.setattr(resources, "device_free", lambda device, need=0: 10**6)
     per = resources.layout(tiny, "cpu").device
     with pytest.raises(ResourceError, match=r"device memory .* cpu has 1 MB free: use a smaller batch \(at most"):
         warpmoth.Simulator(tiny, batch=int(2e6 / per))

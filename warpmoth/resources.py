@@ -76,18 +76,19 @@ def host_available() -> int:
     return max(int(avail), 0)
 
 
-def device_free(device, reclaim: bool = False) -> int | None:
+def device_free(device, need: int = 0) -> int | None:
     """Free memory of a CUDA device in bytes; None for the CPU (its buffers are host memory).
 
-    ``reclaim``: first collect unreachable Simulators and return what Warp's memory pool keeps of their freed
-    buffers to the driver (release threshold 0 for one synchronize), since the driver counts pool-cached memory
-    as used: without it a process that made and dropped a large Simulator is refused the next one."""
+    When the driver reports less than ``need`` bytes free, unreachable Simulators are collected and what Warp's
+    memory pool keeps of their freed buffers is returned to the driver (release threshold 0 for one synchronize)
+    before it is asked again: the driver counts pool-cached memory as used, so without it a process that made and
+    dropped a large Simulator is refused the next one."""
     if not str(device).startswith("cuda"):
         return None
     import warp as wp
 
     d = wp.get_device(device)
-    if reclaim:
+    if need > d.free_memory:
         import gc
 
         gc.collect()
@@ -209,9 +210,7 @@ def check_simulator(scene, batch: int, device: str):
     shown = short_repr(int(batch))
     batch = min(int(batch), 1 << 62)  # the estimate of a 400-digit batch is a float
     dev_need = lay.device * batch
-    free = device_free(device)
-    if free is not None and dev_need > free:
-        free = device_free(device, reclaim=True)
+    free = device_free(device, dev_need)
     hint = "use a smaller batch"
     if free is not None and dev_need > free:
         raise ResourceError(
@@ -260,9 +259,7 @@ def check_gradient(scene, batch: int, device: str, states: int, what: str):
         return
     tape, state = gradient_layout(scene, device)
     need = batch * (state * states if states else tape + 4 * state)
-    free = device_free(device)
-    if free is not None and need > free:
-        free = device_free(device, reclaim=True)
+    free = device_free(device, need)
     avail = host_available() if free is None else free
     if need > avail:
         part = f"{states} stored states of {fmt_bytes(state * batch)} each" if states else "one step's tape buffers"
