@@ -35,7 +35,7 @@ def main():
     ap.add_argument("--out", default=".")
     a = ap.parse_args()
     spec = OptimizeSpec.from_toml(a.spec)
-    sign = -1.0 if spec.objective.get("sense", "minimize") == "maximize" else 1.0
+    sign = spec.sign
     m = spec.objective["metric"]
 
     out_dir = tempfile.mkdtemp()

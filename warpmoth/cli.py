@@ -809,8 +809,8 @@ if click is not None:
             click.echo(f"grid of {g['design_simulations']} designs: best {m} = {g['best_value']}")
         if cma_sims:
             target = b["metrics_after"][m]
-            worse = 1.0 if doc["objective"]["sense"] == "minimize" else -1.0  # 1 % worse than the optimum
-            c = cma_best(spec, cma_sims, targets={"gradient optimum + 1%": target + worse * 0.01 * abs(target)})
+            # 1 % worse than the optimum (above it when minimising)
+            c = cma_best(spec, cma_sims, targets={"gradient optimum + 1%": target + spec.sign * 0.01 * abs(target)})
             doc["cma"] = c
             atomic_write_text(Path(out) / "optimize.json", dumps_strict(doc, indent=2) + "\n")
             n1 = c["reach"]["gradient optimum + 1%"]["design_simulations"]

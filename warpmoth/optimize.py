@@ -118,6 +118,29 @@ class OptimizeSpec:
             if "min" not in c and "max" not in c:
                 raise OptimizeSpecError(f"constraints: {c.get('metric')}: give min and/or max")
 
+    @property
+    def sign(self) -> float:
+        """+1 to minimise, -1 to maximise: every optimiser here minimises sign x objective."""
+        return -1.0 if self.objective.get("sense", "minimize") == "maximize" else 1.0
+
+    def box(self) -> tuple[list[str], np.ndarray, np.ndarray]:
+        """The variables and their lower and upper bounds."""
+        keys = list(self.variables)
+        lo = np.array([self.variables[k][0] for k in keys], dtype=np.float64)
+        hi = np.array([self.variables[k][1] for k in keys], dtype=np.float64)
+        return keys, lo, hi
+
+    def from_unit(self, U) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        """Points U [B, d] of the unit cube -> (per-instance scene values {key: [B]}, the points X [B, d])."""
+        keys, lo, hi = self.box()
+        X = lo + np.asarray(U) * (hi - lo)
+        return {k: X[:, j].copy() for j, k in enumerate(keys)}, X
+
+    def scene_point_unit(self, scene) -> np.ndarray:
+        """The scene's own values of the variables in the unit cube (clipped to the bounds)."""
+        keys, lo, hi = self.box()
+        return np.clip((np.array([float(scene[k]) for k in keys]) - lo) / (hi - lo), 0.0, 1.0)
+
     def scene_obj(self):
         s = self.scene
         if s.endswith(".toml") and not Path(s).is_absolute():
@@ -206,20 +229,14 @@ def run_optimize(spec: OptimizeSpec, out, progress=True) -> dict:
 
     outdir = make_output_folder(Path(out), "--out")
     scene = spec.scene_obj()
-    keys = list(spec.variables)
-    lo = np.array([spec.variables[k][0] for k in keys], dtype=np.float64)
-    hi = np.array([spec.variables[k][1] for k in keys], dtype=np.float64)
+    keys, lo, hi = spec.box()
     B, d = spec.starts, len(keys)
     u0 = qmc.LatinHypercube(d=d, seed=spec.seed).random(B) if B > 1 else np.zeros((1, d))
-    base = np.array([float(scene[k]) for k in keys])
-    u0[0] = np.clip((base - lo) / (hi - lo), 0.0, 1.0)  # start 0: the scene's own design (clipped to the bounds)
+    u0[0] = spec.scene_point_unit(scene)  # start 0: the scene's own design (clipped to the bounds)
     objective = spec.objective["metric"]
-    sign = -1.0 if spec.objective.get("sense", "minimize") == "maximize" else 1.0
+    sign = spec.sign
     metrics = [objective] + [c["metric"] for c in spec.constraints if c["metric"] != objective]
-
-    def params_of(U):
-        X = lo + U * (hi - lo)
-        return {k: X[:, j].copy() for j, k in enumerate(keys)}, X
+    params_of = spec.from_unit
 
     sim = Simulator(scene, batch=B, device=spec.device, params=params_of(u0)[0])
     eng = GradientEngine(sim)
@@ -428,7 +445,7 @@ def grid_best(spec: OptimizeSpec, levels: int, batch: int = 4096) -> dict:
     axes = [np.linspace(*spec.variables[k], levels) for k in keys]
     pts = np.stack([a.reshape(-1) for a in np.meshgrid(*axes, indexing="ij")], axis=1)
     objective = spec.objective["metric"]
-    sign = -1.0 if spec.objective.get("sense", "minimize") == "maximize" else 1.0
+    sign = spec.sign
     vals = {}
     for s in range(0, len(pts), batch):
         P = pts[s : s + batch]
@@ -476,17 +493,11 @@ def cma_best(
     scene = spec.scene_obj()
     keys = list(spec.variables)
     d = len(keys)
-    lo = np.array([spec.variables[k][0] for k in keys], dtype=np.float64)
-    hi = np.array([spec.variables[k][1] for k in keys], dtype=np.float64)
     objective = spec.objective["metric"]
-    sign = -1.0 if spec.objective.get("sense", "minimize") == "maximize" else 1.0
+    sign = spec.sign
     lam = int(popsize) or max(8, 4 + int(3 * math.log(d)))
-    base = np.array([float(scene[k]) for k in keys])
-    u0 = np.clip((base - lo) / (hi - lo), 0.0, 1.0)
-
-    def params_of(U):
-        X = lo + np.asarray(U) * (hi - lo)
-        return {k: X[:, j].copy() for j, k in enumerate(keys)}, X
+    u0 = spec.scene_point_unit(scene)
+    params_of = spec.from_unit
 
     sim = Simulator(scene, batch=lam, device=spec.device, params=params_of(np.tile(u0, (lam, 1)))[0])
     scale: dict[str, float] = {}
