@@ -248,7 +248,6 @@ class HoverLQR:
 
         if controls is None:
             controls = HEADING_CONTROLS if heading else DEFAULT_CONTROLS
-        self.heading = bool(heading)
         self.keep = KEEP_HEADING if heading else KEEP
         keep = self.keep
         self.model = pm = period_model(scene, x_ref, controls, device=device)

@@ -468,10 +468,11 @@ def trim_reasons() -> dict[int, str]:
     return dict(REASON_CODES)
 
 
-def trim_designs(spec: ScanSpec, params: dict[str, np.ndarray], ok: np.ndarray, device: str) -> dict[str, np.ndarray]:
+def trim_designs(spec: ScanSpec, params: dict[str, np.ndarray], ok: np.ndarray, device: str) -> tuple[dict, dict]:
     """Trim the designs ``ok`` of one batch (``params``: their per-instance scan parameters) by the spec's
     ``[trim]`` (tethered: :func:`warpmoth.trim.trim_tethered`, all designs in one batched Levenberg-Marquardt run);
-    returns the :func:`trim_variables` per design (designs not ok: NaN, trim_status 5)."""
+    returns the :func:`trim_variables` per design (designs not ok: NaN, trim_status 5) and the per-instance start
+    values the metric run needs besides the trimmed keys (free trims: the orbit's start; tethered: none)."""
     from .trim import COMPONENTS, trim_tethered
 
     t = spec.trim_settings()
@@ -484,7 +485,7 @@ def trim_designs(spec: ScanSpec, params: dict[str, np.ndarray], ok: np.ndarray, 
     out["trim_iterations"] = np.zeros(n, dtype=np.int64)
     idx = np.nonzero(ok)[0]
     if len(idx) == 0:
-        return out
+        return out, {}
     tr = trim_tethered(spec._base, t["vary"], {k: np.asarray(v)[idx] for k, v in params.items()},
                        balance=t["balance"], bounds=t["bounds"] or None, tol=t["tol"], max_iter=t["max_iter"],
                        device=device)  # fmt: skip
@@ -501,7 +502,7 @@ def trim_designs(spec: ScanSpec, params: dict[str, np.ndarray], ok: np.ndarray, 
         out[f"trim_residual_{c}"][idx] = tr.residual[:, i]
     for j, k in enumerate(tr.vary):
         out[f"trimmed:{k}"][idx] = tr.values[:, j]
-    return out
+    return out, {}
 
 
 def qmc_unit_samples(sampling: str, n: int, d: int, rng: np.random.Generator) -> np.ndarray:
@@ -583,14 +584,13 @@ def run_designs(
     cb = None if progress is None else (lambda done, total: progress(done / total))
     trimmed = None
     if spec.trim is not None:  # trim first; the metrics are then those of the trimmed designs
-        trimmed = trim_designs(spec, params, valid, device)
+        trimmed, start = trim_designs(spec, params, valid, device)
         for k in spec.trim_settings()["vary"]:
             v = trimmed[f"trimmed:{k}"]
             params[k] = np.where(np.isfinite(v), v, float(base[k]))
-        if spec.trim_settings()["mode"] == "free":  # the metrics of the orbit: free flight from its start
+        if start:  # free trims: the metrics of the orbit, free flight from its start
             base = base.with_overrides({"thorax.mode": "free", "initial.zero_momentum": False})
-            params["initial.twist"] = trimmed.pop("_initial.twist")
-            params["initial.euler_deg"] = trimmed.pop("_initial.euler_deg")
+            params.update(start)
     sim = Simulator(base, batch=n, device=device, params=params)
     too_stiff = np.zeros(n, dtype=bool)
     if sim.model.passive and sim.integrator == "rk4":  # designs the RK4 step cannot integrate: not simulated
@@ -615,10 +615,10 @@ def run_designs(
     return out
 
 
-def free_trim_designs(spec: ScanSpec, params: dict[str, np.ndarray], ok: np.ndarray, device: str) -> dict:
+def free_trim_designs(spec: ScanSpec, params: dict[str, np.ndarray], ok: np.ndarray, device: str) -> tuple[dict, dict]:
     """Free-flight trim of the designs ``ok`` of one batch (all in one batched run, :func:`warpmoth.floquet.trim_free`)
     and the Floquet multipliers of each orbit (:func:`warpmoth.floquet.floquet_multipliers`); the free-trim variables
-    per design, and under ``"_initial.twist"`` / ``"_initial.euler_deg"`` the orbit's start for the metric run."""
+    per design, and the orbit's start (``initial.twist``, ``initial.euler_deg`` [n, ...]) for the metric run."""
     from .floquet import floquet_multipliers, trim_free
 
     t = spec.trim_settings()
@@ -627,23 +627,22 @@ def free_trim_designs(spec: ScanSpec, params: dict[str, np.ndarray], ok: np.ndar
     out["trim_status"] = np.full(n, 5, dtype=np.int64)
     out["trim_iterations"] = np.zeros(n, dtype=np.int64)
     out["floquet_unstable_modes"] = np.zeros(n, dtype=np.int64)
-    out["_initial.twist"] = np.zeros((n, 6))
-    out["_initial.euler_deg"] = np.zeros((n, 3))
+    start = {"initial.twist": np.zeros((n, 6)), "initial.euler_deg": np.zeros((n, 3))}
     idx = np.nonzero(ok)[0]
     if len(idx) == 0:
-        return out
+        return out, start
     sub = {k: np.asarray(v)[idx] for k, v in params.items()}
-    start = {k: np.full(len(idx), float(spec._base[k])) for k in t["vary"]}  # the designs' count, also without params
+    vals = {k: np.full(len(idx), float(spec._base[k])) for k in t["vary"]}  # the designs' count, also without params
     ft = trim_free(spec._base, t["vary"], tol=min(t["tol"], 1e-9), max_iter=t["max_iter"], device=device,
-                   designs={**start, **sub})  # fmt: skip
+                   designs={**vals, **sub})  # fmt: skip
     fin = np.isfinite(ft.residual).all(1) & np.isfinite(ft.state["eta"]).all(1)
     out["trim_status"][idx] = np.where(ft.converged, 0, np.where(fin, 6, 5))
     out["trim_iterations"][idx] = ft.iterations
     out["trim_residual_norm"][idx] = np.linalg.norm(ft.residual, axis=1)
     for j, k in enumerate(ft.vary):
         out[f"trimmed:{k}"][idx] = ft.values[:, j]
-    out["_initial.twist"][idx] = np.where(fin[:, None], ft.state["eta"], 0.0)
-    out["_initial.euler_deg"][idx] = np.where(fin[:, None], ft.euler_deg, 0.0)
+    start["initial.twist"][idx] = np.where(fin[:, None], ft.state["eta"], 0.0)
+    start["initial.euler_deg"][idx] = np.where(fin[:, None], ft.euler_deg, 0.0)
     conv = np.nonzero(ft.converged)[0]
     if len(conv):  # stability of the orbits found
         states = {k: v[conv] for k, v in ft.state.items()}
@@ -652,7 +651,7 @@ def free_trim_designs(spec: ScanSpec, params: dict[str, np.ndarray], ok: np.ndar
         mu = np.abs(floquet_multipliers(spec._base, states, des, device=device))
         out["floquet_max_modulus"][idx[conv]] = mu.max(1)
         out["floquet_unstable_modes"][idx[conv]] = (mu > 1 + 1e-6).sum(1)
-    return out
+    return out, start
 
 
 def auto_batch(spec: ScanSpec, n_designs: int, device: str) -> int:
