@@ -477,6 +477,8 @@ class GradientEngine:
             self._taped.append(self.obs_modal)
             self._taped_arrays.append(self.obs_qdd)
         self.ping = [self._state(False), self._state(False)]
+        self._ck: list = []  # checkpoints and one segment's states, grown by forward() as a run needs them
+        self._seg: list = []
         self._adjoint_cache: dict = {}  # _ReusedAdjointTape's containers
 
     def refresh(self):
@@ -617,13 +619,13 @@ class GradientEngine:
         nseg = -(-nsteps // k)
         from . import resources
 
-        more = max(0, nseg - len(getattr(self, "_ck", []))) + max(0, k + 1 - len(getattr(self, "_seg", [])))
+        more = max(0, nseg - len(self._ck)) + max(0, k + 1 - len(self._seg))
         if more:  # refused before the run, not by a failed allocation inside it
             what = f", periods = {periods}, checkpoint_every = {k} ({nsteps} steps)"
             resources.check_gradient(self.sim.scene, self.B, str(self.device), more, what)
-        if not hasattr(self, "_ck") or len(self._ck) < nseg:
+        if len(self._ck) < nseg:
             self._ck = [self._state(False) for _ in range(nseg)]
-        if not hasattr(self, "_seg") or len(self._seg) < k + 1:
+        if len(self._seg) < k + 1:
             self._seg = [self._state(False) for _ in range(k + 1)]
         for a in _arrays(self.sums):
             a.zero_()

@@ -119,9 +119,8 @@ class SupportProbe:
         W = sim.model.total_mass * g
         met = metrics_from_sums(_struct_numpy(self.sums), W, first, st.numpy())
         F = self.force.numpy().astype(np.float64)
-        MO = self.moment.numpy().astype(np.float64)
         c = self.com.numpy().astype(np.float64)
-        Mc = MO  # accumulated about c(t) (kernels/control.py accumulate_support)
+        Mc = self.moment.numpy().astype(np.float64)  # accumulated about c(t) (kernels/control.py accumulate_support)
         span = sim.model.arrays["span"]
         r = np.concatenate([F / W[:, None], Mc / (W * span)[:, None]], axis=1)
         return {"residual": r, "force": F, "moment_com": Mc, "com": c, "weight": W, "status": st.numpy()["status"],
