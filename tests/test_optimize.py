@@ -57,10 +57,13 @@ def test_optimize_cli(tmp_path):
     assert (out / "convergence.png").stat().st_size > 1000
 
 
-def test_cma_es_baseline_reaches_the_gradient_optimum(tmp_path):
+def test_cma_es_baseline_reaches_the_gradient_optimum(tmp_path, monkeypatch):
     """The gradient-free CMA-ES baseline (forward build only, its own constraint handling) converges to the same
     optimum as the gradient method (an independent check of the gradient optimiser's answer), feasible, and the
-    simulations it needed are counted."""
+    simulations it needed are counted; it writes nothing into the working directory (cma's default logs)."""
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    monkeypatch.chdir(cwd)
     spec = tmp_path / "spec.toml"
     spec.write_text(SPEC)
     out = tmp_path / "opt"
@@ -78,3 +81,4 @@ def test_cma_es_baseline_reaches_the_gradient_optimum(tmp_path):
     m = warpmoth.Simulator(sc, batch=1, params={k: [v] for k, v in c["best_design"].items()}).run_metrics(periods=1)
     assert m["lift_to_weight"][0] >= 1.0 - 1e-6
     assert abs(m["mean_mechanical_power_W"][0] - c["best_value"]) < 1e-12
+    assert list(cwd.iterdir()) == []

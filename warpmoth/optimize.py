@@ -521,38 +521,42 @@ def cma_best(
     def constraints(u):
         return g_of(cache[np.asarray(u, dtype=np.float64).tobytes()])
 
-    import warnings
+    # nothing written into the working directory: cma's strategy logs (verb_log) and its augmented Lagrangian's
+    # loggers, which create outcmaes/ even with logging=0 (cma's own switch: its module's _Logger -> LoggerDummy,
+    # restored below), and no convergence archives
+    import cma.constraints_handler as cma_ch
 
-    with warnings.catch_warnings():  # cma's optional convergence archive (moarchiving) is not needed here
-        warnings.simplefilter("ignore", UserWarning)
-        cfun = cma.ConstrainedFitnessAL(fun, constraints)
-    opts = {"bounds": [[0.0] * d, [1.0] * d], "popsize": lam, "seed": int(seed) + 1, "verbose": -9}
-    es = cma.CMAEvolutionStrategy(u0.tolist(), sigma0, opts)
-    sims, best, best_x, history = 0, math.inf, None, []
-    t0 = _time.perf_counter()
-    while not es.stop() and sims + lam <= max_simulations:
-        U = [np.asarray(u, dtype=np.float64) for u in es.ask()]
-        params, X = params_of(np.clip(np.stack(U), 0.0, 1.0))
-        set_params(sim, params)
-        r = sim.run_metrics(periods=spec.periods)
-        vals = {
-            m: np.asarray(r[m], dtype=np.float64) for m in set([objective] + [c["metric"] for c in spec.constraints])
-        }
-        if not scale:
-            for m, v in vals.items():
-                a = np.abs(v[np.isfinite(v)])
-                scale[m] = float(np.mean(a)) if a.size and np.mean(a) > 0 else 1.0
-        feas = _feasible(spec, vals)
-        for i, u in enumerate(U):
-            cache[u.tobytes()] = {m: float(v[i]) for m, v in vals.items()}
-            f = sign * vals[objective][i]
-            if feas[i] and f < best:
-                best, best_x = f, X[i].copy()
-        sims += lam
-        history.append((sims, sign * best if math.isfinite(best) else None))
-        es.tell(U, [cfun(u) for u in U])
-        cfun.update(es)
-        cache.clear()
+    cma_logger, cma_ch._Logger = cma_ch._Logger, cma.logger.LoggerDummy
+    try:
+        cfun = cma.ConstrainedFitnessAL(fun, constraints, logging=0, archives=False)
+        opts = {"bounds": [[0.0] * d, [1.0] * d], "popsize": lam, "seed": int(seed) + 1, "verbose": -9, "verb_log": 0}
+        es = cma.CMAEvolutionStrategy(u0.tolist(), sigma0, opts)
+        sims, best, best_x, history = 0, math.inf, None, []
+        t0 = _time.perf_counter()
+        while not es.stop() and sims + lam <= max_simulations:
+            U = [np.asarray(u, dtype=np.float64) for u in es.ask()]
+            params, X = params_of(np.clip(np.stack(U), 0.0, 1.0))
+            set_params(sim, params)
+            r = sim.run_metrics(periods=spec.periods)
+            names = set([objective] + [c["metric"] for c in spec.constraints])
+            vals = {m: np.asarray(r[m], dtype=np.float64) for m in names}
+            if not scale:
+                for m, v in vals.items():
+                    a = np.abs(v[np.isfinite(v)])
+                    scale[m] = float(np.mean(a)) if a.size and np.mean(a) > 0 else 1.0
+            feas = _feasible(spec, vals)
+            for i, u in enumerate(U):
+                cache[u.tobytes()] = {m: float(v[i]) for m, v in vals.items()}
+                f = sign * vals[objective][i]
+                if feas[i] and f < best:
+                    best, best_x = f, X[i].copy()
+            sims += lam
+            history.append((sims, sign * best if math.isfinite(best) else None))
+            es.tell(U, [cfun(u) for u in U])
+            cfun.update(es)
+            cache.clear()
+    finally:
+        cma_ch._Logger = cma_logger
     reach = {}
     for name, target in (targets or {}).items():
         hit = [n for n, b in history if b is not None and sign * b <= sign * float(target)]
