@@ -1,6 +1,7 @@
 """Scan throughput: designs/s of Simulator.run_metrics (what `warpmoth scan` runs per batch), one device.
 
     python bench/scan_throughput.py --device cuda --batch 65536 --periods 3
+    python bench/scan_throughput.py --device cuda --batch 1024 --periods 3 --model uvlm   (issue 22: 1024 designs)
 Random hawkmoth designs (tethered thorax, as in examples/scan_phase_alpha1.toml but N = 32), metrics accumulated on the
 device at every 4th step. Prints one JSON line; needs warp + numpy only.
 """
@@ -22,6 +23,9 @@ def main():
     ap.add_argument("--periods", type=float, default=3)
     ap.add_argument("--nodes", type=int, default=32)
     ap.add_argument("--precision", default="float32")
+    ap.add_argument("--model", default="quasi_steady", choices=["quasi_steady", "uvlm"], help="aerodynamics.model")
+    ap.add_argument("--chordwise", type=int, default=4, help="aerodynamics.uvlm.chordwise_panels (uvlm only)")
+    ap.add_argument("--wake-periods", type=float, default=1.0, help="aerodynamics.uvlm.wake_periods (uvlm only)")
     a = ap.parse_args()
     wp.init()
     rng = np.random.default_rng(0)
@@ -30,9 +34,11 @@ def main():
         "kinematics.torsion.phase_deg": rng.uniform(-180, 180, B),
         "kinematics.torsion.alpha1": rng.uniform(0, 30, B),
     }
-    sc = warpmoth.load_scene(
-        "hawkmoth", {"thorax.mode": "tethered", "numerics.nodes": a.nodes, "numerics.precision": a.precision}
-    )
+    ov = {"thorax.mode": "tethered", "numerics.nodes": a.nodes, "numerics.precision": a.precision}
+    if a.model == "uvlm":
+        ov.update({"aerodynamics.model": "uvlm", "aerodynamics.uvlm.chordwise_panels": a.chordwise,
+                   "aerodynamics.uvlm.wake_periods": a.wake_periods})  # fmt: skip
+    sc = warpmoth.load_scene("hawkmoth", ov)
     sim = warpmoth.Simulator(sc, batch=B, device=a.device, params=params)
     sim.run_metrics(periods=0.05, record_every=4)  # warm-up (compile, graph capture)
     wp.synchronize_device(a.device)
@@ -48,6 +54,9 @@ def main():
                 "batch": B,
                 "nodes": a.nodes,
                 "precision": a.precision,
+                "model": a.model,
+                "chordwise": a.chordwise if a.model == "uvlm" else None,
+                "wake_periods": a.wake_periods if a.model == "uvlm" else None,
                 "periods": a.periods,
                 "seconds": dt,
                 "designs_per_s": B / dt,
