@@ -203,6 +203,8 @@ def main():
         plot(info, os.path.join(args.out, f"benchmark_{tag}.png"))
     except ImportError:
         print("matplotlib not available: no plot")
+    except Exception as e:  # noqa: BLE001 -- the JSON above is the result; a plot never loses it
+        print(f"no plot: {type(e).__name__}: {e}")
 
 
 def plot(info, path):
@@ -222,6 +224,8 @@ def plot(info, path):
             v = np.array([x["moth_steps_per_s"] for x in r])
             axes[0].loglog(B, v, ls, marker="o", label=f"{prec} N={n}")
             axes[1].loglog(B, 1e9 / v, ls, marker="o", label=f"{prec} N={n}")
+        if not any(x["precision"] == prec for x in runs):
+            continue
         big = max(x["batch"] for x in runs if x["precision"] == prec)
         r = sorted((x for x in runs if x["precision"] == prec and x["batch"] == big), key=lambda x: x["nodes"])
         axes[2].plot(

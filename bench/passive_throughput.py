@@ -24,6 +24,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import benchmark  # noqa: E402  (bench/benchmark.py: the one steady-state measurement)
 
 import warpmoth  # noqa: E402
+from warpmoth.core import stability  # noqa: E402
 
 LAYOUTS = {
     "imposed": {},
@@ -51,7 +52,7 @@ LAYOUTS = {
 }
 
 
-def scene(layout: str, nodes: int, precision: str):
+def scene(layout: str, nodes: int, precision: str, device=None):
     base = warpmoth.load_scene("hawkmoth-passive") if layout != "imposed" else warpmoth.load_scene("hawkmoth")
     over = {"numerics.nodes": nodes, "numerics.precision": precision, "numerics.steps_per_period": 400}
     if layout != "imposed":  # the hawkmoth-passive stiffness; the layout's components passive, the others imposed
@@ -61,7 +62,17 @@ def scene(layout: str, nodes: int, precision: str):
         over["elasticity.bending_y.stiffness"] = 1.0e-3  # in-plane bending: much stiffer than out-of-plane
         if layout == "12":  # 6 modes per strain reach stiffer modes near the thin tip: RK4 needs smaller steps
             over["numerics.steps_per_period"] = 4000
-    return base.with_overrides(over)
+    sc = base.with_overrides(over)
+    if layout != "imposed" and device is not None:
+        # the run's RK4 step-size check (core/stability.py) on the stiffest design of designs(): the cost per step
+        # does not depend on the step count, so take the fewest stable steps rounded up to 100
+        stiff = {"elasticity.torsion.stiffness": [9e-5], "elasticity.bending_z.stiffness": [1.5e-4],
+                 "wing.span": [0.05]}  # fmt: skip
+        probe = warpmoth.Simulator(sc, batch=1, device=device, params=stiff)
+        need = int(stability.min_steps_per_period(probe, margin=1.5).max())
+        if need > sc["numerics.steps_per_period"]:
+            sc = sc.with_overrides({"numerics.steps_per_period": int(np.ceil(need / 100.0) * 100)})
+    return sc
 
 
 def designs(B, passive: bool, seed=1):
@@ -81,7 +92,7 @@ def measure(sc, B, device, min_time, passive):
 
 def cross_device(device):
     """Max relative difference CPU vs ``device`` of (p, eta, q_modes) after 20 steps, float64, 8 passive designs."""
-    sc = scene("6", 32, "float64")
+    sc = scene("6", 32, "float64", device)
     out = {}
     for dev in ("cpu", device):
         sim = warpmoth.Simulator(sc, batch=8, device=dev, params=designs(8, True))
@@ -109,10 +120,11 @@ def main():
     rows = []
     for prec in args.precisions.split(","):
         for lay in args.layouts.split(","):
-            sc = scene(lay, args.nodes, prec)
+            sc = scene(lay, args.nodes, prec, dev)
+            print(lay, prec, 'steps_per_period', sc['numerics.steps_per_period'], flush=True)
             for B in batches:
                 rate, ok = measure(sc, B, dev, args.min_time, lay != "imposed")
-                rows.append({"precision": prec, "layout": lay, "batch": B, "moth_steps_per_s": rate, "ok": ok})
+                rows.append({"precision": prec, "layout": lay, "batch": B, "steps_per_period": sc["numerics.steps_per_period"], "moth_steps_per_s": rate, "ok": ok})
                 print(json.dumps(rows[-1]), flush=True)
     res = {
         "device": dev,

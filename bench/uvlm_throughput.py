@@ -141,18 +141,14 @@ def main(argv=None):
     res["bs_raw_evals_per_s"] = P_.shape[0] * len(segs_a) / t
 
     def infl():
-        wp.launch(k.influence_matrix, dim=(B, K),
-                  inputs=[lat._ring, lat._colloc, lat._normal, lat._core, 2, N, M, K, B, lat._inter],
-                  outputs=[lat._A], device=dev)
+        lat.launch_influence_matrix()
 
     t = timed(infl, a.repeat, dev)
     res["influence_s"] = t
     res["influence_evals_per_s"] = B * 4 * K * K / t
 
     def rhs():
-        wp.launch(k.wake_velocity_rhs, dim=(B, K),
-                  inputs=[lat._ring, s0.wake_points, s0.wake_gamma, s0.n_wake, lat._colloc, lat._normal, lat._vkin,
-                          lat._core, 2, N, M, L], outputs=[lat._vwake, lat._rhs], device=dev)
+        lat.launch_wake_rhs(s0)
 
     t = timed(rhs, a.repeat, dev)
     res["wake_rhs_s"] = t

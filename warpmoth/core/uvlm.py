@@ -328,15 +328,9 @@ class VortexLattice:
         wp.launch(k.panel_geometry, dim=(B, K), inputs=[self._X, self._Xdot, self._wind, N, M],
                   outputs=[self._colloc, self._normal, self._area, self._tau_c, self._tau_s, self._dc, self._ds,
                            self._vkin, self._apply], device=dev)
-        wp.launch(k.influence_matrix, dim=(B, K),
-                  inputs=[self._ring, self._colloc, self._normal, self._core, W, N, M, K, B, self._inter],
-                  outputs=[self._A], device=dev)
+        self.launch_influence_matrix()
         nw = state_in.n_wake
-        wp.launch(k.wake_velocity_rhs, dim=(B, K),
-                  inputs=[self._ring, state_in.wake_points, state_in.wake_gamma, nw, self._colloc, self._normal,
-                          self._vkin, self._core, self._wake_core, self._wake_ramp, self._growth_dt, W, N, M, L],
-                  outputs=[self._vwake, self._rhs],
-                  device=dev)
+        self.launch_wake_rhs(state_in)
         wp.launch(k.solve_dense, dim=B, inputs=[self._A, self._rhs, K, B, self._inter],
                   outputs=[state_out.gamma, self.flags], device=dev)
         c0, c1, c2 = dgamma_dt_weights(dt, state_in.dt if state_in.steps >= 1 else 0.0, self.time_derivative)
@@ -367,6 +361,24 @@ class VortexLattice:
         return UVLMLoads(panel_force=self._force, panel_dp=self._dp, panel_point=self._apply,
                          section_force=self._sec_f, section_moment=self._sec_m, strip_force=self._strip_f,
                          total_force=self._tot_f, total_moment=self._tot_m, gamma=state_out.gamma, flags=self.flags)
+
+    def launch_influence_matrix(self):
+        """The bound rings' normal-velocity influence matrix A (B, K, K) on the current panel geometry (one thread
+        per instance and collocation point; 4 K^2 segment evaluations per instance).  Part of step; public for
+        bench/uvlm_throughput.py, which times it alone."""
+        wp.launch(self.k.influence_matrix, dim=(self.B, self.K),
+                  inputs=[self._ring, self._colloc, self._normal, self._core, self.W, self.N, self.M, self.K, self.B,
+                          self._inter],
+                  outputs=[self._A], device=self.device)
+
+    def launch_wake_rhs(self, state: UVLMState):
+        """The wake-induced velocity at each collocation point and the no-penetration right-hand side (K S_w segment
+        evaluations per instance, S_w the wake's segments).  Part of step; public for bench/uvlm_throughput.py."""
+        wp.launch(self.k.wake_velocity_rhs, dim=(self.B, self.K),
+                  inputs=[self._ring, state.wake_points, state.wake_gamma, state.n_wake, self._colloc, self._normal,
+                          self._vkin, self._core, self._wake_core, self._wake_ramp, self._growth_dt, self.W, self.N,
+                          self.M, self.L],
+                  outputs=[self._vwake, self._rhs], device=self.device)
 
     # ------------------------------------------------------------------ diagnostics
     def geometry(self) -> dict:
