@@ -124,7 +124,8 @@ def main():
             print(lay, prec, 'steps_per_period', sc['numerics.steps_per_period'], flush=True)
             for B in batches:
                 rate, ok = measure(sc, B, dev, args.min_time, lay != "imposed")
-                rows.append({"precision": prec, "layout": lay, "batch": B, "steps_per_period": sc["numerics.steps_per_period"], "moth_steps_per_s": rate, "ok": ok})
+                rows.append({"precision": prec, "layout": lay, "batch": B,
+                             "steps_per_period": sc["numerics.steps_per_period"], "moth_steps_per_s": rate, "ok": ok})
                 print(json.dumps(rows[-1]), flush=True)
     res = {
         "device": dev,

@@ -4,7 +4,8 @@ I = rho sum_k Gamma_k A_k (bound and wake rings, A_k the ring's vector area 1/2 
 the ring's circulation order; Saffman, Vortex Dynamics, eq. 3.2.4 for a closed vortex filament) over the first half
 period, at several dt.  The lattice's loads at t_n are held over [t_n, t_n+1], so P_n+1 - P_n = dt F_n: the sum
 conserved by a force F = -dI/dt is P_n+1 + I_n.  Prints its drift (max over the run of |P_n+1 + I_n - P_1 - I_0|)
-per component and against the fluid impulse's own scale.  Usage: python bench/uvlm_impulse.py [N M periods]."""
+per component and against the fluid impulse's own scale.
+Usage: python bench/uvlm_impulse.py [N M periods [bernoulli|kutta_joukowski]]."""
 
 import os
 import sys
@@ -18,12 +19,13 @@ def vector_area(c0, c1, c2, c3):
     return 0.5 * np.cross(c2 - c0, c3 - c1)
 
 
-def run(N, M, spp, periods):
+def run(N, M, spp, periods, loads="bernoulli"):
     ov = {"thorax.mode": "free", "environment.gravity": [0.0, 0.0, 0.0], "aerodynamics.model": "uvlm",
           "aerodynamics.uvlm.wake": "free", "aerodynamics.uvlm.wake_periods": periods + 0.5, "numerics.nodes": N,
           "aerodynamics.uvlm.chordwise_panels": M, "numerics.steps_per_period": spp}  # fmt: skip
     sim = warpmoth.Simulator(warpmoth.load_scene("hawkmoth", ov))
     lat = sim.aero.lattice
+    lat.loads = loads  # the lattice's load model (warpmoth/core/uvlm.py LOAD_MODELS)
     rho = float(sim.model.arrays["air_density"][0])
     W, L = 2, lat.L
     imp = []
@@ -62,12 +64,13 @@ def run(N, M, spp, periods):
 if __name__ == "__main__":
     N, M = (int(a) for a in sys.argv[1:3]) if len(sys.argv) > 2 else (8, 2)
     periods = float(sys.argv[3]) if len(sys.argv) > 3 else 0.5
+    loads = sys.argv[4] if len(sys.argv) > 4 else "bernoulli"
     print(f"device: CPU ({os.cpu_count()} cores, shared), load average {os.getloadavg()}; N = {N}, M = {M}, "
-          f"{periods} periods, free wake kept whole, no gravity, free thorax")  # fmt: skip
+          f"{periods} periods, free wake kept whole, no gravity, free thorax, loads {loads}")  # fmt: skip
     print("| steps a period | drift x, y, z (kg m/s) | max |I| x, y, z (kg m/s) | drift / max |I| | status |")
     print("|---|---|---|---|---|")
     prev = None
     for spp in (20, 40, 80, 160):
-        d, s, st, fl = run(N, M, spp, periods)
+        d, s, st, fl = run(N, M, spp, periods, loads)
         print(f"| {spp} | {d[0]:.3e}, {d[1]:.3e}, {d[2]:.3e} | {s[0]:.3e}, {s[1]:.3e}, {s[2]:.3e} | "
               f"{np.array2string(d / s, precision=3)} | {st} (flags {fl}) |", flush=True)  # fmt: skip

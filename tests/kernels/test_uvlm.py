@@ -538,7 +538,17 @@ def test_wake_is_truncated_at_wake_rows():
         counts.append(s0.n_wake)
     assert counts == [1, 2, 3, 4, 5, 5, 5, 5]
     assert wake_rows_for(1.5, 40) == 60
-    assert lat.memory_bytes() > 0
+
+
+@pytest.mark.parametrize("precision", ["float64", "float32"])
+def test_memory_bytes_is_what_the_lattice_allocates(precision):
+    """lattice_memory_bytes (the figure checked before allocating) = the bytes of every Warp array a VortexLattice and
+    two states hold, exactly (so a missed or added buffer fails here)."""
+    lat = VortexLattice(3, 7, 4, wings=2, wake_rows=11, precision=precision)
+    held = sum(a.capacity for a in vars(lat).values() if isinstance(a, wp.array))
+    states = [lat.new_state(), lat.new_state()]
+    held += sum(a.capacity for st in states for a in vars(st).values() if isinstance(a, wp.array))
+    assert lat.memory_bytes() == held
 
 
 def test_bdf2_weights_are_exact_for_quadratics():
@@ -769,39 +779,7 @@ def _impulse_vs_loads(M, free_wake, k=0.5, AR=8.0, N1=6, h0=0.05):
     Hydrodynamics sec. 152; Saffman, Vortex Dynamics ch. 3) and the lattice force of a pitched (3 deg), plunging
     wing: the force on the wing is -dI/dt (no wake truncation here).  Returns (F_z from the panel loads, -dI_z/dt by
     central differences, and the mean x forces of both) from the second step on."""
-    w = 2 * k * U / C
-    T = 2 * np.pi / w
-    spp = int(round(T / (C / M / U)))
-    dt = T / spp
-    steps = int(1.5 * spp)
-    lat = VortexLattice(1, N1 + 1, M, wake_rows=steps + 2, free_wake=free_wake)
-    s0, s1 = lat.new_state(), lat.new_state()
-    X0 = rectangular_wing(1, AR * C, C, N1 + 1, M, np.deg2rad(3.0))
-    F, I = [], []
-    for n in range(steps):
-        t = n * dt
-        X = X0.copy()
-        X[..., 0] -= U * t
-        X[..., 2] += h0 * np.sin(w * t)
-        V = np.zeros_like(X)
-        V[..., 0] = -U
-        V[..., 2] = h0 * w * np.cos(w * t)
-        ld = lat.step(s0, s1, X, V, rho=1.0, dt=dt)
-        ring = lat.geometry()["ring_points"][0].reshape(N1 + 1, M + 1, 3)
-        wpts = s0.wake_points.numpy()[0].reshape(N1 + 1, lat.L + 1, 3)[:, : s0.n_wake + 1].copy()
-        wpts[:, 0] = ring[:, M]
-        g = ld.gamma.numpy()[0].reshape(N1, M)
-        gw = s0.wake_gamma.numpy()[0].reshape(N1, lat.L)[:, : s0.n_wake]
-        imp = np.einsum("ij,ijc->c", g, _ring_vector_areas(ring))
-        if s0.n_wake:
-            imp += np.einsum("ij,ijc->c", gw, _ring_vector_areas(wpts))
-        I.append(imp)
-        F.append(ld.total_force.numpy()[0].copy())
-        s0, s1 = s1, s0
-    I, F = np.array(I), np.array(F)
-    dI = -(I[2:] - I[:-2]) / (2 * dt)
-    Fm = F[1:-1]
-    return Fm[4:, 2], dI[4:, 2], Fm[4:, 0].mean(), dI[4:, 0].mean()
+    return _impulse_vs_loads_series(M, free_wake, "bernoulli", k, AR, N1, h0)[:4]
 
 
 def test_normal_force_obeys_the_impulse_theorem():
@@ -842,3 +820,91 @@ def test_device_surface_and_wrench_kernels_match_their_host_twins():
               inputs=[wp.array(f, dtype=k.vec3), wp.array(m, dtype=k.vec3), wp.array(R, dtype=k.mat33),
                       wp.array(w, dtype=wp.float64), N], outputs=[Fb])
     np.testing.assert_allclose(Fb.numpy(), section_wrench_density(f, m, R, w), rtol=1e-14, atol=1e-15)
+
+
+# ------------------------------------------------------------------------------------------------ Kutta-Joukowski loads
+def glauert_lift_and_drag_factor(AR, n=200):
+    """Prandtl's lifting line of a flat rectangular wing by Glauert's series (as prandtl_lifting_line): the lift slope
+    and the induced-drag factor C_Di / C_L^2 = (1 + delta) / (pi AR), delta = sum_n n (A_n / A_1)^2 - 1 (Anderson,
+    Fundamentals of Aerodynamics, eq. 5.61-5.62)."""
+    th = (np.arange(1, n + 1) - 0.5) * np.pi / n
+    odd = np.arange(1, 2 * n, 2)
+    mu = 2 * np.pi / (4 * AR)
+    A = np.linalg.solve(np.sin(np.outer(th, odd)) * (1 + np.outer(mu / np.sin(th), odd)), mu * np.ones(n))
+    return np.pi * AR * A[0], np.sum(odd * A**2) / (np.pi * AR * A[0] ** 2)
+
+
+def _steady_forces(AR, M, N1, loads, L=40):
+    lat = VortexLattice(1, N1 + 1, M, wake_rows=L, loads=loads)
+    X0 = rectangular_wing(1, AR * C, C, N1 + 1, M, ALPHA)
+    for ld in _translate(lat, X0, 5.0 * C / U, L + 12):
+        pass
+    return ld.total_force.numpy()[0] / (0.5 * U**2 * AR * C * C)
+
+
+def test_kutta_joukowski_steady_drag_is_the_lifting_line_induced_drag():
+    """Steady flat wing AR 8 at 2 deg.  loads = "bernoulli" is the normal force: C_D / C_L = tan(alpha) exactly (no
+    suction).  loads = "kutta_joukowski" (segment forces with the full local velocity) keeps the leading-edge suction,
+    so its drag is the induced drag: C_D / C_L^2 against Glauert's lifting line, 0.0425 at AR 8 (measured 0.0385 at
+    M = 2, N - 1 = 16, 0.0397 at M = 4, N - 1 = 32: -9 % and -7 %, approaching it as the lattice refines; 5x below the
+    normal force's 0.21).  The lift is the same normal force to O(alpha^2) (measured +0.1 %)."""
+    _, k_ll = glauert_lift_and_drag_factor(8.0)
+    ratio = []
+    for M, N1 in ((2, 16), (4, 32)):
+        fb = _steady_forces(8.0, M, N1, "bernoulli")
+        fk = _steady_forces(8.0, M, N1, "kutta_joukowski")
+        assert abs(fb[0] / fb[2] - np.tan(ALPHA)) < 1e-9, fb
+        assert abs(fk[2] / fb[2] - 1) < 5e-3, (fk, fb)
+        assert abs(fk[1]) < 1e-12 and abs(fb[1]) < 1e-12
+        ratio.append(fk[0] / fk[2] ** 2 / k_ll)
+    assert all(abs(r - 1) < 0.10 for r in ratio), ratio
+    assert abs(ratio[1] - 1) < abs(ratio[0] - 1), ratio
+
+
+def test_kutta_joukowski_force_obeys_the_impulse_theorem_in_both_directions():
+    """The pitched plunging wing of test_normal_force_obeys_the_impulse_theorem (AR 8, k = 0.5, M = 8, free wake):
+    with loads = "kutta_joukowski" the x force (thrust/drag: suction against the normal force's tilt) follows
+    -dI_x/dt too: relative RMS difference 0.14 measured (the normal force: 2.8, it has no suction); asserted < 0.25,
+    an error 10x smaller.  The lift matches -dI_z/dt as the normal force's does (2.9 % measured, < 4 % asserted)."""
+    fz, dIz, fx, dIx, sx, sdx = _impulse_vs_loads_series(8, True, "kutta_joukowski")
+    assert np.sqrt(np.mean((fz - dIz) ** 2) / np.mean(dIz**2)) < 0.04
+    assert np.sqrt(np.mean((sx - sdx) ** 2) / np.mean(sdx**2)) < 0.25
+    *_, bx, bdx = _impulse_vs_loads_series(8, True, "bernoulli")
+    assert np.sqrt(np.mean((bx - bdx) ** 2) / np.mean(bdx**2)) > 2.0
+
+
+def _impulse_vs_loads_series(M, free_wake, loads, k=0.5, AR=8.0, N1=6, h0=0.05):
+    """_impulse_vs_loads with a load model: (F_z, -dI_z/dt, mean F_x, mean -dI_x/dt, F_x, -dI_x/dt)."""
+    w = 2 * k * U / C
+    T = 2 * np.pi / w
+    spp = int(round(T / (C / M / U)))
+    dt = T / spp
+    steps = int(1.5 * spp)
+    lat = VortexLattice(1, N1 + 1, M, wake_rows=steps + 2, free_wake=free_wake, loads=loads)
+    s0, s1 = lat.new_state(), lat.new_state()
+    X0 = rectangular_wing(1, AR * C, C, N1 + 1, M, np.deg2rad(3.0))
+    F, I = [], []
+    for n in range(steps):
+        t = n * dt
+        X = X0.copy()
+        X[..., 0] -= U * t
+        X[..., 2] += h0 * np.sin(w * t)
+        V = np.zeros_like(X)
+        V[..., 0] = -U
+        V[..., 2] = h0 * w * np.cos(w * t)
+        ld = lat.step(s0, s1, X, V, rho=1.0, dt=dt)
+        ring = lat.geometry()["ring_points"][0].reshape(N1 + 1, M + 1, 3)
+        wpts = s0.wake_points.numpy()[0].reshape(N1 + 1, lat.L + 1, 3)[:, : s0.n_wake + 1].copy()
+        wpts[:, 0] = ring[:, M]
+        g = ld.gamma.numpy()[0].reshape(N1, M)
+        gw = s0.wake_gamma.numpy()[0].reshape(N1, lat.L)[:, : s0.n_wake]
+        imp = np.einsum("ij,ijc->c", g, _ring_vector_areas(ring))
+        if s0.n_wake:
+            imp += np.einsum("ij,ijc->c", gw, _ring_vector_areas(wpts))
+        I.append(imp)
+        F.append(ld.total_force.numpy()[0].copy())
+        s0, s1 = s1, s0
+    I, F = np.array(I), np.array(F)
+    dI = -(I[2:] - I[:-2]) / (2 * dt)
+    Fm = F[1:-1]
+    return Fm[4:, 2], dI[4:, 2], Fm[4:, 0].mean(), dI[4:, 0].mean(), Fm[4:, 0], dI[4:, 0]

@@ -227,6 +227,14 @@ SCHEMA: dict[str, Spec] = {
         "uvlm: wake vertices move with the wind alone (prescribed) or with the wind plus the induced velocity (free: "
         "explicit Euler, cores growing with age; a wake that blows up is flagged, see docs/uvlm.md)",
     ),
+    "aerodynamics.uvlm.loads": _C(
+        "bernoulli",
+        ("bernoulli", "kutta_joukowski"),
+        "uvlm: panel load model: bernoulli = unsteady Bernoulli pressure normal to each panel, no leading-edge suction "
+        "(K&P eq. 13.37; a sharp leading edge whose flow separates); kutta_joukowski = Kutta-Joukowski forces on the "
+        "bound segments with the full local velocity plus the dGamma/dt term (Simpson et al. 2013; the potential "
+        "flow's force, leading-edge suction included; ~2-3x the load cost; docs/uvlm.md)",
+    ),
     "aerodynamics.uvlm.core_fraction": Spec(
         "float",
         0.1,

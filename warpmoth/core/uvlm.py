@@ -14,14 +14,15 @@ Model decisions (issue 22), in short:
   surface speed relative to the air flags it FLAG_DIVERGED (:meth:`VortexLattice.diverged`);
 - wake: prescribed (vertices move with the wind) or free (wind + induced velocity, explicit Euler); at most
   ``wake_rows`` rows are kept (``wake_rows_for(wake_periods, steps_per_period)``), the oldest row is dropped;
-- loads: unsteady Bernoulli per panel with the dGamma/dt term (K&P eq. 13.37; dGamma/dt by BDF2, or K&P's
-  backward Euler with ``time_derivative="euler"``), normal to the panel, no leading-edge
-  suction; summed per section strip, per section (half of each adjacent strip) with the moment about a given point
-  per section, and per instance;
+- loads (``loads``): "bernoulli" (default), unsteady Bernoulli per panel with the dGamma/dt term (K&P eq. 13.37;
+  dGamma/dt by BDF2, or K&P's backward Euler with ``time_derivative="euler"``), normal to the panel, no leading-edge
+  suction (the sharp-edged wing whose flow separates at the leading edge); or "kutta_joukowski", Kutta-Joukowski
+  forces on the bound segments with the full local velocity plus rho dGamma/dt A n (Simpson et al. 2013, the
+  potential flow's force with its leading-edge suction: it obeys the impulse theorem); summed per section strip,
+  per section (half of each adjacent strip) with the moment about a given point per section, and per instance;
 - solve: dense Gaussian elimination with partial pivoting, one thread per instance, refactored every step.
 
-Memory per instance (bytes, s = 4 or 8 per scalar, K = W (N-1) M, P = W N (M+1), K_w = W (N-1) L, P_w = W N (L+1)):
-s K^2 (matrix) + 3 s (2 P + 6 K) + s (5 K) + two states of s (K + K_w + 3 P_w); see :meth:`VortexLattice.memory_bytes`.
+Memory per instance: :func:`lattice_memory_bytes` (the s K^2 matrix dominates; s = 4 or 8 bytes per scalar).
 
 Usage::
 
@@ -49,6 +50,9 @@ from warpmoth.kernels.uvlm import FLAG_DIVERGED, FLAG_SINGULAR, uvlm
 LAMB_OSEEN_ALPHA = 1.25643  # Lamb-Oseen: r_c = sqrt(4 alpha nu t) is where the swirl speed peaks
 AIR_KINEMATIC_VISCOSITY = 1.5e-5  # m^2/s, air at about 20 C
 _DTYPES = {"float64": (wp.float64, np.float64), "float32": (wp.float32, np.float32)}
+# panel load models (kernels/uvlm.py): "bernoulli" = panel_loads (K&P eq. 13.37, the normal force, no leading-edge
+# suction); "kutta_joukowski" = panel_loads_kutta_joukowski (segment forces with the full local velocity: suction)
+LOAD_MODELS = ("bernoulli", "kutta_joukowski")
 
 
 def wake_rows_for(wake_periods: float, steps_per_period: int) -> int:
@@ -59,6 +63,17 @@ def wake_rows_for(wake_periods: float, steps_per_period: int) -> int:
     if not (np.isfinite(wake_periods) and wake_periods > 0):
         raise SceneError(f"wake_periods = {wake_periods!r}: must be a finite number > 0")
     return max(1, int(math.ceil(wake_periods * steps_per_period - 1e-9)))
+
+
+def lattice_memory_bytes(batch: int, sections: int, chordwise: int, wings: int, wake_rows: int, scalar: int) -> int:
+    """Device bytes of a VortexLattice and two of its states, before allocating (``scalar`` = 8 or 4 bytes): per
+    instance s [K^2 + 9 P + 32 K + 9 W N + 3 W (N - 1) + 18 + 2 (2 K + K_w + 3 P_w)] + 4 (the int flags), K = W (N-1) M,
+    P = W N (M+1), K_w = W (N-1) L, P_w = W N (L+1): the arrays VortexLattice.__init__ and new_state allocate, one term
+    each (tests/kernels/test_uvlm.py checks it against the allocations)."""
+    B, N, M, W, L, s = int(batch), int(sections), int(chordwise), int(wings), int(wake_rows), int(scalar)
+    K, P, Kw, Pw = W * (N - 1) * M, W * N * (M + 1), W * (N - 1) * L, W * N * (L + 1)
+    per = s * (K * K + 9 * P + 32 * K + 9 * W * N + 3 * W * (N - 1) + 18 + 2 * (2 * K + Kw + 3 * Pw)) + 4
+    return B * per
 
 
 def dgamma_dt_weights(dt: float, dt_prev: float, scheme: str = "bdf2") -> tuple[float, float, float]:
@@ -103,6 +118,7 @@ class UVLMLoads:
     panel_force: wp.array  # (B, K) vec3
     panel_dp: wp.array  # (B, K) pressure jump p(-n) - p(+n)
     panel_point: wp.array  # (B, K) vec3 where each panel force acts (1/4 chord, mid-span)
+    panel_couple: wp.array  # (B, K) vec3 couple with it ("kutta_joukowski": its segments' moments; else zero)
     section_force: wp.array  # (B, W N) vec3: half of each adjacent strip
     section_moment: wp.array  # (B, W N) vec3 about moment_points[b, s]
     strip_force: wp.array  # (B, W (N-1)) vec3
@@ -135,6 +151,7 @@ class VortexLattice:
         kinematic_viscosity: float = AIR_KINEMATIC_VISCOSITY,
         divergence_factor: float = 50.0,
         time_derivative: str = "bdf2",
+        loads: str = "bernoulli",
         matrix_layout: str = "auto",
         precision: str = "float64",
         device: str = "cpu",
@@ -146,6 +163,9 @@ class VortexLattice:
         if time_derivative not in ("bdf2", "euler"):
             raise SceneError(f"time_derivative = {time_derivative!r}: must be 'bdf2' or 'euler'")
         self.time_derivative = time_derivative
+        if loads not in LOAD_MODELS:
+            raise SceneError(f"loads = {loads!r}: must be one of {', '.join(repr(m) for m in LOAD_MODELS)}")
+        self.loads = loads
         if matrix_layout not in ("auto", "instance", "interleaved"):
             raise SceneError(f"matrix_layout = {matrix_layout!r}: must be 'auto', 'instance' or 'interleaved'")
         if precision not in _DTYPES:
@@ -206,6 +226,7 @@ class VortexLattice:
         self._rhs = z((B, K))
         self._dp = z((B, K))
         self._force = z((B, K), vec3)
+        self._couple = z((B, K), vec3)  # stays zero under "bernoulli" (each panel force acts at its point)
         self._sec_f = z((B, W * N), vec3)
         self._sec_m = z((B, W * N), vec3)
         self._strip_f = z((B, W * (N - 1)), vec3)
@@ -228,12 +249,9 @@ class VortexLattice:
 
     # ------------------------------------------------------------------ set-up
     def memory_bytes(self) -> int:
-        """Device bytes of this lattice plus two states (the dominant term is the B K^2 matrix)."""
-        s = np.dtype(self.np_dtype).itemsize
-        B, K, P, Kw, Pw, W, N = self.B, self.K, self.P, self.Kw, self.Pw, self.W, self.N
-        lattice = s * B * (K * K + 3 * (3 * P) + 3 * 7 * K + 6 * K + 3 * (3 * W * N + W * (N - 1)) + 9 + 2)
-        state = s * B * (K + Kw + 3 * Pw)
-        return int(lattice + 2 * state + 4 * B)
+        """Device bytes of this lattice plus two states (:func:`lattice_memory_bytes`; the dominant term is the B K^2
+        matrix)."""
+        return lattice_memory_bytes(self.B, self.N, self.M, self.W, self.L, np.dtype(self.np_dtype).itemsize)
 
     def new_state(self) -> UVLMState:
         """A state at rest: no bound circulation, no wake (an impulsive start from it has the added-mass spike)."""
@@ -334,14 +352,22 @@ class VortexLattice:
         wp.launch(k.solve_dense, dim=B, inputs=[self._A, self._rhs, K, B, self._inter],
                   outputs=[state_out.gamma, self.flags], device=dev)
         c0, c1, c2 = dgamma_dt_weights(dt, state_in.dt if state_in.steps >= 1 else 0.0, self.time_derivative)
-        wp.launch(k.panel_loads, dim=(B, K),
-                  inputs=[state_out.gamma, state_in.gamma, self._vkin, self._vwake, self._normal, self._area,
-                          self._tau_c, self._tau_s, self._dc, self._ds, self._rho, state_in.gamma_prev, S(c0), S(c1),
-                          S(c2), N, M],
-                  outputs=[self._dp, self._force], device=dev)
-        wp.launch(k.section_loads, dim=(B, W * N), inputs=[self._force, self._apply, self._mpts, N, M],
+        if self.loads == "bernoulli":
+            wp.launch(k.panel_loads, dim=(B, K),
+                      inputs=[state_out.gamma, state_in.gamma, self._vkin, self._vwake, self._normal, self._area,
+                              self._tau_c, self._tau_s, self._dc, self._ds, self._rho, state_in.gamma_prev, S(c0),
+                              S(c1), S(c2), N, M],
+                      outputs=[self._dp, self._force], device=dev)
+        else:
+            wp.launch(k.panel_loads_kutta_joukowski, dim=(B, K),
+                      inputs=[state_out.gamma, state_in.gamma, state_in.gamma_prev, self._ring, self._Xdot,
+                              self._wind, state_in.wake_points, state_in.wake_gamma, nw, self._normal, self._area,
+                              self._apply, self._rho, self._core, self._wake_core, self._wake_ramp, self._growth_dt,
+                              S(c0), S(c1), S(c2), W, N, M, L],
+                      outputs=[self._dp, self._force, self._couple], device=dev)
+        wp.launch(k.section_loads, dim=(B, W * N), inputs=[self._force, self._apply, self._couple, self._mpts, N, M],
                   outputs=[self._sec_f, self._sec_m, self._strip_f], device=dev)
-        wp.launch(k.total_loads, dim=B, inputs=[self._force, self._apply, self._origin, K],
+        wp.launch(k.total_loads, dim=B, inputs=[self._force, self._apply, self._couple, self._origin, K],
                   outputs=[self._tot_f, self._tot_m], device=dev)
         if self.free_wake:
             wp.launch(k.surface_speed_bound, dim=B, inputs=[self._Xdot, self._wind, self.P, S(self.divergence_factor)],
@@ -358,7 +384,7 @@ class VortexLattice:
         state_out.dt = float(dt)
         state_out.n_wake = min(nw + 1, L)
         state_out.steps = state_in.steps + 1
-        return UVLMLoads(panel_force=self._force, panel_dp=self._dp, panel_point=self._apply,
+        return UVLMLoads(panel_force=self._force, panel_dp=self._dp, panel_point=self._apply, panel_couple=self._couple,
                          section_force=self._sec_f, section_moment=self._sec_m, strip_force=self._strip_f,
                          total_force=self._tot_f, total_moment=self._tot_m, gamma=state_out.gamma, flags=self.flags)
 
