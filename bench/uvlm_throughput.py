@@ -80,6 +80,7 @@ def main(argv=None):
     ap.add_argument("--wake-rows", type=int, default=32)
     ap.add_argument("--precision", default="float64", choices=["float64", "float32"])
     ap.add_argument("--free-wake", action="store_true")
+    ap.add_argument("--solver", default="auto", choices=["auto", "instance", "columns"])
     ap.add_argument("--steps", type=int, default=5, help="timed full steps per repeat")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--out", default=None)
@@ -88,7 +89,8 @@ def main(argv=None):
     wp.init()
     dev = a.device
     B, N, M, L = a.batch, a.sections, a.chordwise, a.wake_rows
-    lat = VortexLattice(B, N, M, wings=2, wake_rows=L, free_wake=a.free_wake, precision=a.precision, device=dev)
+    lat = VortexLattice(B, N, M, wings=2, wake_rows=L, free_wake=a.free_wake, precision=a.precision, device=dev,
+                        solver=a.solver)
     K, Kw = lat.K, lat.Kw
     dt = 1.0 / (26.0 * 40)
     period = 40  # steps per flapping period (dt = 1 / (26 Hz x 40)): one period of frames, cycled (periodic motion)
@@ -111,7 +113,7 @@ def main(argv=None):
     S = lat.S
     res = {"device": wp.get_device(dev).name, "alias": dev, "host": platform.node(), "cpu": platform.processor(),
            "precision": a.precision, "B": B, "N": N, "M": M, "W": 2, "L": L, "K": K, "K_w": Kw,
-           "free_wake": a.free_wake, "fill_s_incl_compile": fill_s,
+           "free_wake": a.free_wake, "solver": lat.solver, "fill_s_incl_compile": fill_s,
            "load_average_1min_at_start": os.getloadavg()[0], "cpu_count": os.cpu_count()}
 
     # raw Biot-Savart: 4 K segments (the bound rings of instance 0) against K * B points
@@ -161,8 +163,7 @@ def main(argv=None):
         rhs()
 
     def solve():
-        wp.launch(k.solve_dense, dim=B, inputs=[lat._A, lat._rhs, K, B, lat._inter], outputs=[s1.gamma, lat.flags],
-                  device=dev)
+        lat.launch_solve(s1.gamma)
 
     t_solve = timed(solve, a.repeat, dev, before=assemble)
     res["solve_s"] = t_solve

@@ -908,3 +908,48 @@ def _impulse_vs_loads_series(M, free_wake, loads, k=0.5, AR=8.0, N1=6, h0=0.05):
     dI = -(I[2:] - I[:-2]) / (2 * dt)
     Fm = F[1:-1]
     return Fm[4:, 2], dI[4:, 2], Fm[4:, 0].mean(), dI[4:, 0].mean(), Fm[4:, 0], dI[4:, 0]
+
+
+def test_column_parallel_solve_equals_the_per_instance_solve_and_numpy():
+    """The CUDA solve (solver = "columns": one launch per pivot column, threads over rows and instances) does the
+    same partial-pivoting elimination as the per-instance solve_dense: on a flapping two-wing lattice the circulations
+    agree to round-off over 12 steps, in both matrix layouts; on random systems both match numpy.linalg.solve, and a
+    singular instance is flagged and zeroed without touching its neighbours."""
+    B, N, M = 2, 6, 3
+    R = rectangular_wing(B, 0.05, 0.02, N, M, 0.2, y0=0.005)[:, 0]
+    out = {}
+    for solver, layout in (("instance", "instance"), ("columns", "instance"), ("columns", "interleaved")):
+        lat = VortexLattice(B, N, M, wings=2, wake_rows=8, free_wake=True, solver=solver, matrix_layout=layout)
+        s0, s1 = lat.new_state(), lat.new_state()
+        g = []
+        for n in range(12):
+            phi, dphi = 0.8 * np.sin(0.4 * n), 0.8 * 0.4 / 1e-3 * np.cos(0.4 * n)
+            X = R.copy()
+            X[..., 1], X[..., 2] = np.cos(phi) * R[..., 1] - np.sin(phi) * R[..., 2], np.sin(phi) * R[..., 1]
+            V = np.zeros_like(X)
+            V[..., 1], V[..., 2] = -dphi * X[..., 2], dphi * X[..., 1]
+            Xl, Vl = X.copy(), V.copy()
+            Xl[..., 1] *= -1
+            Vl[..., 1] *= -1
+            ld = lat.step(s0, s1, np.stack([X, Xl], 1), np.stack([V, Vl], 1), wind=(1.0, 0, 0), rho=1.2, dt=1e-3)
+            g.append(ld.gamma.numpy().copy())
+            s0, s1 = s1, s0
+        out[(solver, layout)] = np.array(g)
+    ref = out[("instance", "instance")]
+    assert np.abs(ref).max() > 1e-4
+    for key, g in out.items():
+        np.testing.assert_allclose(g, ref, rtol=0, atol=1e-12 * np.abs(ref).max(), err_msg=str(key))
+    rng = np.random.default_rng(3)
+    for solver in ("instance", "columns"):
+        lat = VortexLattice(3, N, M, wings=2, wake_rows=4, solver=solver, matrix_layout="instance")
+        A = rng.normal(size=(3, lat.K, lat.K)) + 4 * np.eye(lat.K)
+        rhs = rng.normal(size=(3, lat.K))
+        A[1, :, 5] = 0.0
+        lat._A.assign(A.ravel())
+        lat._rhs.assign(rhs)
+        x = wp.zeros((3, lat.K), dtype=wp.float64)
+        lat.launch_solve(x)
+        x = x.numpy()
+        np.testing.assert_allclose(x[[0, 2]], np.linalg.solve(A[[0, 2]], rhs[[0, 2]][..., None])[..., 0], rtol=1e-10,
+                                   atol=1e-12)
+        assert np.all(x[1] == 0) and list(lat.flags.numpy()) == [0, 1, 0], solver

@@ -67,12 +67,12 @@ def wake_rows_for(wake_periods: float, steps_per_period: int) -> int:
 
 def lattice_memory_bytes(batch: int, sections: int, chordwise: int, wings: int, wake_rows: int, scalar: int) -> int:
     """Device bytes of a VortexLattice and two of its states, before allocating (``scalar`` = 8 or 4 bytes): per
-    instance s [K^2 + 9 P + 32 K + 9 W N + 3 W (N - 1) + 18 + 2 (2 K + K_w + 3 P_w)] + 4 (the int flags), K = W (N-1) M,
+    instance s [K^2 + 9 P + 33 K + 9 W N + 3 W (N - 1) + 18 + 2 (2 K + K_w + 3 P_w)] + 8 (two ints), K = W (N-1) M,
     P = W N (M+1), K_w = W (N-1) L, P_w = W N (L+1): the arrays VortexLattice.__init__ and new_state allocate, one term
     each (tests/kernels/test_uvlm.py checks it against the allocations)."""
     B, N, M, W, L, s = int(batch), int(sections), int(chordwise), int(wings), int(wake_rows), int(scalar)
     K, P, Kw, Pw = W * (N - 1) * M, W * N * (M + 1), W * (N - 1) * L, W * N * (L + 1)
-    per = s * (K * K + 9 * P + 32 * K + 9 * W * N + 3 * W * (N - 1) + 18 + 2 * (2 * K + Kw + 3 * Pw)) + 4
+    per = s * (K * K + 9 * P + 33 * K + 9 * W * N + 3 * W * (N - 1) + 18 + 2 * (2 * K + Kw + 3 * Pw)) + 8
     return B * per
 
 
@@ -152,6 +152,7 @@ class VortexLattice:
         divergence_factor: float = 50.0,
         time_derivative: str = "bdf2",
         loads: str = "bernoulli",
+        solver: str = "auto",
         matrix_layout: str = "auto",
         precision: str = "float64",
         device: str = "cpu",
@@ -166,6 +167,8 @@ class VortexLattice:
         if loads not in LOAD_MODELS:
             raise SceneError(f"loads = {loads!r}: must be one of {', '.join(repr(m) for m in LOAD_MODELS)}")
         self.loads = loads
+        if solver not in ("auto", "instance", "columns"):
+            raise SceneError(f"solver = {solver!r}: must be 'auto', 'instance' or 'columns'")
         if matrix_layout not in ("auto", "instance", "interleaved"):
             raise SceneError(f"matrix_layout = {matrix_layout!r}: must be 'auto', 'instance' or 'interleaved'")
         if precision not in _DTYPES:
@@ -222,8 +225,17 @@ class VortexLattice:
                              "index is a 32-bit int): split the batch")
         # matrix layout (kernels/uvlm.py mat_index): auto = instance-major on the CPU, interleaved on CUDA
         self._inter = {"instance": 0, "interleaved": 1}.get(matrix_layout, int(wp.get_device(dev).is_cuda))
+        # the dense solve (kernels/uvlm.py): "instance" = solve_dense, one thread per instance (the CPU: Warp's CPU
+        # kernels run on one thread anyway); "columns" = lu_pivot / lu_eliminate / lu_back_substitute, one launch per
+        # pivot column with threads over (row, instance), graph-captured on CUDA (a per-instance thread leaves a GPU
+        # nearly idle: B = 1024 threads, 1.9 s a step at K = 248 on an H100, bench/RESULTS.md session 6)
+        self.solver = solver if solver != "auto" else ("columns" if wp.get_device(dev).is_cuda else "instance")
+        self._solve_graph = None
+        self._solve_runs = 0
         self._A = z(B * K * K)
         self._rhs = z((B, K))
+        self._x = z((B, K))  # the column solve's solution before lu_finish
+        self._bad = wp.zeros(B, dtype=int, device=dev)
         self._dp = z((B, K))
         self._force = z((B, K), vec3)
         self._couple = z((B, K), vec3)  # stays zero under "bernoulli" (each panel force acts at its point)
@@ -349,8 +361,7 @@ class VortexLattice:
         self.launch_influence_matrix()
         nw = state_in.n_wake
         self.launch_wake_rhs(state_in)
-        wp.launch(k.solve_dense, dim=B, inputs=[self._A, self._rhs, K, B, self._inter],
-                  outputs=[state_out.gamma, self.flags], device=dev)
+        self.launch_solve(state_out.gamma)
         c0, c1, c2 = dgamma_dt_weights(dt, state_in.dt if state_in.steps >= 1 else 0.0, self.time_derivative)
         if self.loads == "bernoulli":
             wp.launch(k.panel_loads, dim=(B, K),
@@ -396,6 +407,37 @@ class VortexLattice:
                   inputs=[self._ring, self._colloc, self._normal, self._core, self.W, self.N, self.M, self.K, self.B,
                           self._inter],
                   outputs=[self._A], device=self.device)
+
+    def launch_solve(self, gamma_out):
+        """gamma_out = A^-1 rhs per instance (A and rhs are scratch, overwritten), by ``self.solver``; a singular or
+        non-finite instance gets FLAG_SINGULAR and zero circulation.  Part of step; public for the benchmark."""
+        k, B, K, dev, inter = self.k, self.B, self.K, self.device, self._inter
+        if self.solver == "instance":
+            wp.launch(k.solve_dense, dim=B, inputs=[self._A, self._rhs, K, B, inter], outputs=[gamma_out, self.flags],
+                      device=dev)
+            return
+        self._bad.zero_()
+        if self._solve_graph is not None:
+            wp.capture_launch(self._solve_graph)
+        elif wp.get_device(dev).is_cuda and self._solve_runs >= 1:  # modules loaded by the first, uncaptured run
+            with wp.ScopedCapture(device=dev) as cap:
+                self._launch_columns()
+            self._solve_graph = cap.graph
+            wp.capture_launch(self._solve_graph)
+        else:
+            self._launch_columns()
+        self._solve_runs += 1
+        wp.launch(k.lu_finish, dim=B, inputs=[self._x, K, self._bad], outputs=[gamma_out, self.flags], device=dev)
+
+    def _launch_columns(self):
+        k, B, K, dev, inter = self.k, self.B, self.K, self.device, self._inter
+        A, rhs, bad = self._A, self._rhs, self._bad
+        for col in range(K):
+            wp.launch(k.lu_pivot, dim=B, inputs=[A, rhs, col, K, B, inter, bad], device=dev)
+            wp.launch(k.lu_eliminate, dim=(K, B), inputs=[A, rhs, col, K, B, inter, bad], device=dev)
+        for col in range(K - 1, -1, -1):
+            wp.launch(k.lu_back_substitute, dim=(K, B), inputs=[A, rhs, col, K, B, inter, bad], outputs=[self._x],
+                      device=dev)
 
     def launch_wake_rhs(self, state: UVLMState):
         """The wake-induced velocity at each collocation point and the no-penetration right-hand side (K S_w segment
