@@ -10,6 +10,7 @@ A spec (TOML)::
     max_iter = 60
     tol = 1e-7
     device = "cpu"
+    gradient = "adjoint"               # or "finite_difference" (required under uvlm; step: fd_step x box width)
 
     [set]                              # scene overrides
     "thorax.mode" = "tethered"
@@ -27,7 +28,8 @@ A spec (TOML)::
 
 Every start runs its own scipy optimiser (in a thread); the threads' requests for the metrics and gradients at their
 points are collected and evaluated together as one batch (one forward pass and one backward pass per metric for all
-starts, :class:`~warpmoth.core.gradients.GradientEngine`); a finished start keeps its slot with its last point.  The
+starts, :class:`~warpmoth.core.gradients.GradientEngine`; with finite differences one forward pass of starts x (2 d + 1)
+instances, :class:`~warpmoth.analysis.fd_gradients.FiniteDifferenceGradients`); a finished start keeps its slot.  The
 variables are scaled to [0, 1] by their bounds, the objective and the constraints by their magnitude at the first
 point.  Outputs: ``OUT/optimize.json`` (spec, best design, its metrics before/after, simulations used, per-start
 results), ``OUT/best.toml`` (the best feasible design as a scene that ``warpmoth run`` accepts), ``OUT/iterates.npz``
@@ -144,9 +146,8 @@ class _BatchOracle:
                 self.pending.clear()
             for i, u in batch.items():
                 self.last[i] = u
-            U = np.stack(
-                [self.last[i] if self.last[i] is not None else batch[next(iter(batch))] for i in range(self.n)]
-            )
+            first = batch[next(iter(batch))]
+            U = np.stack([self.last[i] if self.last[i] is not None else first for i in range(self.n)])
             try:
                 out = self.evaluate(U, sorted(batch))
             except BaseException as e:  # wake the threads with the error
@@ -167,6 +168,7 @@ def run_optimize(spec: OptimizeSpec, out, progress=True, force: bool = False, lo
     from scipy.optimize import minimize
     from scipy.stats import qmc
 
+    from warpmoth.analysis.fd_gradients import FiniteDifferenceGradients
     from warpmoth.core.fileio import make_output_folder
     from warpmoth.core.gradients import GradientEngine
     from warpmoth.core.simulator import Simulator
@@ -186,8 +188,10 @@ def run_optimize(spec: OptimizeSpec, out, progress=True, force: bool = False, lo
     metrics = [objective] + [c["metric"] for c in spec.constraints if c["metric"] != objective]
     params_of = spec.from_unit
 
-    sim = Simulator(scene, batch=B, device=spec.device, params=params_of(u0)[0])
-    eng = GradientEngine(sim)
+    fd = spec.gradient_method(scene) == "finite_difference"  # uvlm, or asked for: one batch of B (2d + 1) instances
+    eng = (FiniteDifferenceGradients(scene, dict(zip(keys, zip(lo, hi))), B, spec.device, spec.fd_rel_step(),
+           params_of(u0)[0]) if fd else GradientEngine(Simulator(scene, batch=B, device=spec.device,
+           params=params_of(u0)[0])))  # fmt: skip
     log = {"U": [], "X": [], "values": {m: [] for m in metrics}, "grads": {m: [] for m in metrics}, "active": []}
     if replay is not None and (set(replay["values"]) != set(metrics) or replay["U"].shape[1:] != (B, d)):
         replay = None
@@ -218,8 +222,7 @@ def run_optimize(spec: OptimizeSpec, out, progress=True, force: bool = False, lo
             if rp is not None and e < len(rp["U"]) and log_note is not None:
                 log_note(f"evaluation {e} requests another point than the stored one: recomputing from there")
             stored[0] = None
-            params, X = params_of(U)
-            eng.set_params(params)
+            eng.set_params(params_of(U)[0])
             G = eng.gradients(metrics, keys, periods=spec.periods)
             vals = {m: G[m].value.copy() for m in metrics}
             grads = {m: np.stack([G[m][k] for k in keys], axis=1) for m in metrics}
@@ -407,7 +410,8 @@ def _finish(spec, outdir, scene, keys, lo, hi, u0, metrics, log, results, n_eval
         "method": spec.method,
         "starts": B,
         "batched_evaluations": int(n_evals),
-        "design_simulations": int(n_evals * B),  # forward + gradient runs of one instance
+        "design_simulations": int(n_evals * B),  # runs of one design with its gradient
+        "gradient": spec.gradient_method(scene),  # finite_difference: a design's run is 2 d + 1 forward instances
         "wall_time_s": wall,
         "best": {
             "design": {k: float(v) for k, v in zip(keys, x_best)},

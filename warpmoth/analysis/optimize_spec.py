@@ -1,6 +1,16 @@
 """The optimisation spec of ``warpmoth optimize`` (its TOML format: :mod:`warpmoth.analysis.optimize`): fields,
 validation, the variables' box and its unit-cube map, the feasibility of evaluated designs, and the fingerprint that
-decides whether a stored run may be resumed."""
+decides whether a stored run may be resumed.
+
+The gradient (field ``gradient``): ``"adjoint"`` (reverse mode through the step loop,
+:class:`~warpmoth.core.gradients.GradientEngine`: one forward and one backward pass per metric) or
+``"finite_difference"`` (:class:`~warpmoth.analysis.fd_gradients.FiniteDifferenceGradients`: one forward
+``run_metrics`` of starts x (2 d + 1) instances, central differences of step ``fd_step`` x the box width, one-sided
+second order within a step of a bound).  Default ``"adjoint"``; under ``aerodynamics.model = "uvlm"`` (no adjoint)
+``"finite_difference"`` is the default and the only one allowed, and ``kinematics.flap.frequency`` cannot be a
+variable (the batch shares one time step).  ``fd_step`` (default 1e-3, in (0, 0.1]) only with finite differences.
+A spec whose gradient resolves to ``"adjoint"`` has the fingerprint it had before the field existed (its stored runs
+resume)."""
 
 from __future__ import annotations
 
@@ -20,6 +30,7 @@ class OptimizeSpecError(WarpmothError, ValueError):
 
 # the grid reference (--grid) runs levels^d designs: beyond this it is never what was meant
 MAX_GRID_DESIGNS = 10**7
+GRADIENTS = ("adjoint", "finite_difference")
 
 
 def _number(x) -> bool:
@@ -48,6 +59,8 @@ class OptimizeSpec:
     objective: dict = field(default_factory=dict)
     variables: dict = field(default_factory=dict)
     constraints: list = field(default_factory=list)
+    gradient: str | None = None  # "adjoint" | "finite_difference"; None: adjoint, finite_difference under uvlm
+    fd_step: float | None = None  # finite_difference: step / box width; None: DEFAULT_REL_STEP (1e-3)
     base_dir: str = "."
 
     @classmethod
@@ -142,9 +155,55 @@ class OptimizeSpec:
                 raise OptimizeSpecError(f"constraints: {cm}: min = {c['min']!r} > max = {c['max']!r}: no design "
                                         "can meet it (min must be <= max)")  # fmt: skip
         try:
-            self.scene_obj()  # the scene and its [set] overrides (their own named errors), before any run
+            scene = self.scene_obj()  # the scene and its [set] overrides (their own named errors), before any run
         except WarpmothError as e:
             raise OptimizeSpecError(f"spec: scene = {self.scene!r}: {e}") from None
+        self._check_gradient(scene)
+
+    def _check_gradient(self, scene):
+        """``gradient`` and ``fd_step`` against the scene (module doc): refused by name before anything runs."""
+        from warpmoth.analysis.fd_gradients import FREQUENCY_KEY, MAX_REL_STEP
+
+        uvlm = scene["aerodynamics.model"] == "uvlm"
+        if self.gradient is not None and self.gradient not in GRADIENTS:
+            raise OptimizeSpecError(f"gradient = {self.gradient!r}: one of 'adjoint', 'finite_difference' (default "
+                                    "'adjoint'; under aerodynamics.model = 'uvlm' 'finite_difference')")  # fmt: skip
+        method = self.gradient_method(scene)
+        if uvlm and method == "adjoint":
+            raise OptimizeSpecError("gradient = 'adjoint' with aerodynamics.model = 'uvlm': the vortex lattice has "
+                                    "no adjoint; allowed: gradient = 'finite_difference' (the default under "
+                                    "uvlm)")  # fmt: skip
+        if method == "adjoint" and scene["numerics.integrator"] != "rk4":
+            raise OptimizeSpecError(f"gradient = 'adjoint' with numerics.integrator = "
+                                    f"{scene['numerics.integrator']!r}: only 'rk4' is differentiated; allowed: "
+                                    "gradient = 'finite_difference', or numerics.integrator = 'rk4'")  # fmt: skip
+        if self.fd_step is not None:
+            if method != "finite_difference":
+                raise OptimizeSpecError(f"fd_step = {self.fd_step!r}: only used with gradient = 'finite_difference' "
+                                        f"(here gradient = {method!r}): remove it or set that gradient")  # fmt: skip
+            if not (_number(self.fd_step) and math.isfinite(self.fd_step) and 0 < self.fd_step <= MAX_REL_STEP):
+                raise OptimizeSpecError(f"fd_step = {self.fd_step!r}: must be a number in (0, {MAX_REL_STEP}] (the "
+                                        "finite-difference step as a fraction of each variable's box "
+                                        "width)")  # fmt: skip
+        if method == "finite_difference" and uvlm and FREQUENCY_KEY in self.variables:
+            raise OptimizeSpecError(f"variables: '{FREQUENCY_KEY}' with aerodynamics.model = 'uvlm': the batch "
+                                    "shares one time step (its lattices shed one wake row per step together), so the "
+                                    "flap frequency cannot vary per instance; allowed: the other keys, or "
+                                    "aerodynamics.model = 'quasi_steady'")  # fmt: skip
+
+    def gradient_method(self, scene=None) -> str:
+        """The gradient this spec uses: its ``gradient``, or by default 'finite_difference' under
+        aerodynamics.model = 'uvlm' and 'adjoint' otherwise."""
+        if self.gradient is not None:
+            return self.gradient
+        scene = scene if scene is not None else self.scene_obj()
+        return "finite_difference" if scene["aerodynamics.model"] == "uvlm" else "adjoint"
+
+    def fd_rel_step(self) -> float:
+        """The finite-difference step as a fraction of the box width (``fd_step``, default 1e-3)."""
+        from warpmoth.analysis.fd_gradients import DEFAULT_REL_STEP
+
+        return DEFAULT_REL_STEP if self.fd_step is None else float(self.fd_step)
 
     def check_grid(self, levels, name: str = "--grid"):
         """A grid reference of ``levels`` per variable: 0 (none) or an integer >= 2 (one level is the lower bound
@@ -202,12 +261,17 @@ class OptimizeSpec:
 
 
 def spec_fingerprint(spec: OptimizeSpec) -> dict:
-    """What makes two optimisations the same for a resume: every spec field but the device and the spec's folder."""
+    """What makes two optimisations the same for a resume: every spec field but the device and the spec's folder; the
+    gradient as resolved (:meth:`OptimizeSpec.gradient_method`), and with its step only for finite differences, so an
+    adjoint spec's fingerprint is the one it had before the ``gradient`` field (its stored runs resume)."""
     from dataclasses import asdict
 
     d = asdict(spec)
-    d.pop("base_dir", None)
-    d.pop("device", None)
+    for k in ("base_dir", "device", "gradient", "fd_step"):
+        d.pop(k, None)
+    if spec.gradient_method() == "finite_difference":
+        d["gradient"] = "finite_difference"
+        d["fd_step"] = spec.fd_rel_step()
     return d
 
 
