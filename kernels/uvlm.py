@@ -45,7 +45,9 @@ Each step (host: VortexLattice.step), K&P 13.12 "time-stepping":
      segments; the matrices are stored instance-major on the CPU, interleaved over instances on CUDA (mat_index).
   4. solve_dense: Gaussian elimination with partial pivoting (LU) of the K x K system, one thread per instance, in a
      scratch copy; cost K^3/3 multiply-adds per instance and step (the matrix changes every step with moving or
-     deformed wings, so it is refactored every step; no warm start).  A zero/non-finite pivot or solution sets the
+     deformed wings, so it is refactored every step; no warm start).  On CUDA the same elimination runs column by
+     column (lu_pivot, lu_eliminate, lu_back_substitute, lu_finish: threads over rows and instances, 3 K launches
+     in one captured graph), since one thread per instance leaves a GPU nearly idle.  A zero/non-finite pivot or solution sets the
      instance's flag and its Gamma to zero (the host reports it; nothing crashes).
   5. panel_loads: unsteady Bernoulli per panel (K&P eq. 13.37, 13.38; the jump of p = p_inf - rho (dphi/dt +
      |grad phi|^2 / 2) across the sheet):
@@ -63,11 +65,11 @@ Each step (host: VortexLattice.step), K&P 13.12 "time-stepping":
      variable-step BDF2 (default, second order; the first step of a run uses Euler).  The force is normal to each
      panel: leading-edge suction is NOT included (the thin-plate normal force; at angle of attack a the drag
      therefore holds the full N sin a, like the quasi-steady ``thin_airfoil`` fit without suction, and a plunging
-     plate gets no thrust: tests/kernels/test_uvlm.py, impulse theorem).  Tried and not kept: the circulation terms
-     as full Kutta-Joukowski vectors with this V (same normal force) over-predict the suction of a plunging, pitched
-     plate by ~40 % against the impulse theorem; a right suction needs V at the bound segments (a second pass of
-     K (4 K + S_w) evaluations) or the leading-edge singularity (LESP, Ramesh et al. 2013).  It acts at the panel's
-     quarter-chord mid-span point (the midpoint of the ring's leading segment).
+     plate gets no thrust: tests/kernels/test_uvlm.py, impulse theorem).  The circulation terms as full
+     Kutta-Joukowski vectors with this V (collocation-point velocity) over-predict the suction of a plunging, pitched
+     plate by ~40 %: a right suction needs V at the bound segments, which is the other load model,
+     panel_loads_kutta_joukowski (``loads = "kutta_joukowski"``, a second pass of ~2 K (4 K + S_w) evaluations).
+     It acts at the panel's quarter-chord mid-span point (the midpoint of the ring's leading segment).
   6. section_loads: per section strip and per section: each panel's force goes half to each of its two bounding
      sections, with the moment about a given point per section (the sum over sections of (M_s + (P_s - O) x F_s) is
      the total moment about any O).
