@@ -47,8 +47,8 @@ Each step (host: VortexLattice.step), K&P 13.12 "time-stepping":
      scratch copy; cost K^3/3 multiply-adds per instance and step (the matrix changes every step with moving or
      deformed wings, so it is refactored every step; no warm start).  On CUDA the same elimination runs column by
      column (lu_pivot, lu_eliminate, lu_back_substitute, lu_finish: threads over rows and instances, 3 K launches
-     in one captured graph), since one thread per instance leaves a GPU nearly idle.  A zero/non-finite pivot or solution sets the
-     instance's flag and its Gamma to zero (the host reports it; nothing crashes).
+     in one captured graph), since one thread per instance leaves a GPU nearly idle.  A zero/non-finite pivot or
+     solution sets the instance's flag and its Gamma to zero (the host reports it; nothing crashes).
   5. panel_loads: unsteady Bernoulli per panel (K&P eq. 13.37, 13.38; the jump of p = p_inf - rho (dphi/dt +
      |grad phi|^2 / 2) across the sheet):
         dp = rho [ (V . tau_c) dGamma/dc + (V . tau_s) dGamma/ds + dGamma/dt ],   F_panel = dp A n,
