@@ -22,10 +22,10 @@ def vector_area(c0, c1, c2, c3):
 def run(N, M, spp, periods, loads="bernoulli"):
     ov = {"thorax.mode": "free", "environment.gravity": [0.0, 0.0, 0.0], "aerodynamics.model": "uvlm",
           "aerodynamics.uvlm.wake": "free", "aerodynamics.uvlm.wake_periods": periods + 0.5, "numerics.nodes": N,
-          "aerodynamics.uvlm.chordwise_panels": M, "numerics.steps_per_period": spp}  # fmt: skip
+          "aerodynamics.uvlm.chordwise_panels": M, "numerics.steps_per_period": spp,
+          "aerodynamics.uvlm.loads": loads}  # fmt: skip
     sim = warpmoth.Simulator(warpmoth.load_scene("hawkmoth", ov))
     lat = sim.aero.lattice
-    lat.loads = loads  # the lattice's load model (warpmoth/core/uvlm.py LOAD_MODELS)
     rho = float(sim.model.arrays["air_density"][0])
     W, L = 2, lat.L
     imp = []

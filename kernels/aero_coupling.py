@@ -14,6 +14,14 @@ warpmoth/core/aero_coupling.py).
   F-bar_i = (R_w^T f_i, R_w^T m_i) / w_i, in node axes, about the node origin P_i.  sum_i w_i F-bar_i transported
   to any point is then the lattice's total wrench.  An instance whose lattice solve failed (kernels/uvlm.py
   FLAG_SINGULAR) gets a non-finite wrench, so the step flags and freezes it (thorax_dynamics.step_ok).
+- The added-mass split (passive wings, ``split`` = 1; why: warpmoth/core/aero_coupling.py): the flat-plate
+  counterpart of the lattice's added-mass reaction at t_n is subtracted from F-bar_i,
+      F_cp,i = F_v,i - M_add,i D(eta_i)_n,   D(x)_n = c0 x_n + c1 x_n-1 + c2 x_n-2,
+  the quasi-steady added-mass force F_add = F_v - M_add eta_dot (kernels/aerodynamics.py; M_add,i and the velocity
+  part F_v,i = ad*_{eta_r}(M_add eta_r) - M_add (Omega x w, 0) are the observation sweep's node_Ma, node_Fav at t_n)
+  with the node acceleration eta_dot replaced by the backward difference of the node twists eta (node axes) at the
+  step starts, with the lattice's own dGamma/dt weights (c0, c1, c2) (warpmoth/core/uvlm.py dgamma_dt_weights: the
+  same time levels and the same BDF2); eta_n is written to the history for the next steps.
 """
 
 import functools
@@ -33,7 +41,7 @@ def aero_coupling(S):
     fsw = forward_sweep(S)
     D = device_types(S)
     Model, ThoraxState, SweepOutput, Observation = D.Model, D.ThoraxState, D.SweepOutput, D.Observation
-    vec3, vec6, mat33 = sp.vec3, sp.vec6, sp.mat33
+    vec3, vec6, mat33, mat66 = sp.vec3, sp.vec6, sp.mat33, sp.mat66
     MOD = wp.get_module(f"warpmoth_aero_coupling_{S.__name__}")
     MOD.options["enable_backward"] = False
     zero = S(0.0)
@@ -85,9 +93,21 @@ def aero_coupling(S):
         node_frame: wp.array3d(dtype=mat33),
         flags: wp.array(dtype=int),
         not_a_number: S,
+        split: int,
+        node_Ma: wp.array3d(dtype=mat66),
+        node_Fav: wp.array3d(dtype=vec6),
+        node_eta: wp.array3d(dtype=vec6),
+        eta_1: wp.array3d(dtype=vec6),
+        eta_2: wp.array3d(dtype=vec6),
+        c0: S,
+        c1: S,
+        c2: S,
         out: wp.array3d(dtype=vec6),
+        eta_0: wp.array3d(dtype=vec6),
     ):
-        """out[b, w, i] = (R_w^T f, R_w^T m) / w_i (module docstring); non-finite for a flagged instance."""
+        """out[b, w, i] = (R_w^T f, R_w^T m) / w_i (module docstring), minus the flat-plate counterpart F_cp when
+        ``split`` (eta_0: this step's node twist, written; eta_1, eta_2: those of the two steps before); non-finite
+        for a flagged instance."""
         b, w, i = wp.tid()
         N = model.nodes
         dX = model.span[b] / S(N - 1)
@@ -95,11 +115,15 @@ def aero_coupling(S):
         if i == 0 or i == N - 1:
             wt = S(0.5) * dX
         Rt = wp.transpose(node_frame[b, w, i])
-        f = Rt * sec_force[b, w * N + i] / wt
-        m = Rt * sec_moment[b, w * N + i] / wt
+        F = sp.join(Rt * sec_force[b, w * N + i] / wt, Rt * sec_moment[b, w * N + i] / wt)
+        if split != 0:
+            eta = node_eta[b, w, i]
+            acc = c0 * eta + c1 * eta_1[b, w, i] + c2 * eta_2[b, w, i]
+            F = F - (node_Fav[b, w, i] - node_Ma[b, w, i] * acc)
+            eta_0[b, w, i] = eta
         if flags[b] != 0:
-            f = vec3(not_a_number, not_a_number, not_a_number)
-        out[b, w, i] = sp.join(f, m)
+            F = sp.join(vec3(not_a_number, not_a_number, not_a_number), sp.ang(F))
+        out[b, w, i] = F
 
     return types.SimpleNamespace(lattice_surface=lattice_surface, section_wrench_density=section_wrench_density,
                                  module=MOD)  # fmt: skip

@@ -401,6 +401,8 @@ def generalized_dynamics(S, layout: tuple, controlled: bool = False, grad: bool 
                 model.aero_terms, model.coefficients, model.chord_shape, mu, rle, sigma, cmax, span, rho, x_ac, c_rot,
                 side, x, GR, g_j, wind_j, eta,
             )  # fmt: skip
+            if model.aero_model != 0:  # "uvlm": the lattice's held section wrench (warpmoth/core/aero_coupling.py)
+                Fbar = Fbar + model.section_wrench[b, w, i]
             Mu = Ms + Ma
             bi = Mu * zeta - sp.coad(eta, Ms * eta) - Fbar
             Mj = Mj + weight * sp.congruence_pose(GR, Gp, Mu)

@@ -189,8 +189,10 @@ def test_batch_instances_equal_single_runs_and_float32_close():
 
 def test_what_uvlm_refuses_by_name(tmp_path):
     sc = warpmoth.load_scene("hawkmoth", {**HOVER, **UVLM})
-    with pytest.raises(SceneError, match="passive"):
-        warpmoth.Simulator(warpmoth.load_scene("hawkmoth-passive", {**TINY, **UVLM}))
+    # passive wings run under "uvlm" (the added-mass split, tests/core/test_uvlm_passive.py); at TINY's 40 steps a
+    # period the RK4 step check refuses the run, as under the quasi-steady model
+    with pytest.raises(SceneError, match="numerics.steps_per_period"):
+        warpmoth.Simulator(warpmoth.load_scene("hawkmoth-passive", {**TINY, **UVLM})).run(periods=0.1)
     with pytest.raises(SceneError, match="kinematics.flap.frequency"):
         warpmoth.Simulator(sc, batch=2, params={"kinematics.flap.frequency": np.array([25.0, 26.0])})
     sim = warpmoth.Simulator(sc)
@@ -257,6 +259,22 @@ def test_every_run_restarts_the_lattice_and_run_metrics_agrees():
     m = sim.run_metrics(periods=1)
     for k in ("mean_lift_N", "mean_aerodynamic_power_W"):
         np.testing.assert_array_equal(m[k], a.metrics[k], err_msg=k)
+
+
+def test_set_params_gives_the_metrics_of_a_fresh_simulator():
+    """Under "uvlm" the vortex cores are sized from each instance's first-step geometry: after Simulator.set_params
+    (other designs, another flap frequency) a run must size them for the new designs, so its metrics equal those of
+    a fresh Simulator built with the new designs, bitwise (they did not: 4e-6 relative, the old designs' cores)."""
+    sc = warpmoth.load_scene("hawkmoth", {**HOVER, **UVLM})
+    p0 = {"wing.span": np.array([0.05, 0.06]), "kinematics.flap.frequency": np.array([20.0, 20.0])}
+    p1 = {"wing.span": np.array([0.045, 0.058]), "kinematics.flap.frequency": np.array([24.0, 24.0])}
+    sim = warpmoth.Simulator(sc, batch=2, params=p0)
+    sim.run_metrics(periods=1)
+    sim.set_params(p1)
+    m = sim.run_metrics(periods=1)
+    fresh = warpmoth.Simulator(sc, batch=2, params=p1).run_metrics(periods=1)
+    for k in ("mean_lift_N", "mean_mechanical_power_W"):
+        np.testing.assert_array_equal(m[k], fresh[k], err_msg=k)
 
 
 def test_ros2_steps_the_lattice_like_rk4_tethered():

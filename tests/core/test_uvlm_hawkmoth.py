@@ -101,9 +101,49 @@ def test_free_flight_momentum_changes_by_the_held_lattice_force():
     force turns with the wing, a per-step error O(dt^2) against dt F_n: first order relative to it.  Measured at 40,
     80, 160 steps a period: relative mismatch 1.98e-2, 1.02e-2, 0.51e-2 (orders 0.96, 0.99); asserted order > 0.8
     and < 1 % at 160 steps, so no other term (a quasi-steady force or the added mass left on would leave an O(1)
-    mismatch).  The sum of the body's
-    momentum and the fluid impulse of the vortex system is NOT conserved (bench/uvlm_impulse.py, docs/uvlm.md: the
-    loads leave out the leading-edge suction)."""
+    mismatch).  The sum of the body's momentum and the fluid impulse of the vortex system is NOT conserved
+    (bench/uvlm_impulse.py, docs/uvlm.md; test_kutta_joukowski_loads_cut_the_impulse_drift)."""
     e = [_momentum_step_mismatch(n) for n in (40, 80, 160)]
     orders = np.log2(np.array(e[:-1]) / np.array(e[1:]))
     assert np.all(orders > 0.8) and e[-1] < 0.01, (e, orders)
+
+
+def test_kutta_joukowski_loads_add_the_leading_edge_suction_on_the_hawkmoth():
+    """Tethered hover, N = 8, M = 2, 40 steps a period, prescribed wake: the full leading-edge suction
+    (aerodynamics.uvlm.loads = "kutta_joukowski") more than doubles the mean lift of the normal-force loads and lowers
+    the mechanical power (measured 0.0574 vs 0.0233 N, 0.233 vs 0.327 W; at N = 16, M = 4, 80 steps 0.0601 vs
+    0.0246 N, docs/uvlm.md): at the hovering wing's ~45 deg the suction, along the chord towards the leading edge,
+    points up and forward against the stroke.  The kernels' checks of the suction itself are in
+    tests/kernels/test_uvlm.py (induced drag, impulse theorem)."""
+    ov = {"thorax.mode": "tethered", "numerics.nodes": 8, "numerics.steps_per_period": 40,
+          "aerodynamics.model": "uvlm", "aerodynamics.uvlm.chordwise_panels": 2}  # fmt: skip
+    m = {}
+    for loads in ("bernoulli", "kutta_joukowski"):
+        sim = warpmoth.Simulator(warpmoth.load_scene("hawkmoth", {**ov, "aerodynamics.uvlm.loads": loads}))
+        assert sim.aero.lattice.loads == loads
+        m[loads] = sim.run_metrics(periods=2)
+    lift = {k: float(v["mean_lift_N"][0]) for k, v in m.items()}
+    power = {k: float(v["mean_mechanical_power_W"][0]) for k, v in m.items()}
+    assert 2.0 < lift["kutta_joukowski"] / lift["bernoulli"] < 3.0, lift
+    assert power["kutta_joukowski"] < 0.9 * power["bernoulli"], power
+
+
+@pytest.mark.slow  # ~15 s on 2 shared cores
+def test_kutta_joukowski_loads_cut_the_impulse_drift():
+    """bench/uvlm_impulse.py's free-flight case (free wake kept whole, no gravity, N = 8, M = 2, half a period, 40
+    steps a period): the drift of body momentum + fluid impulse in z, relative to max |I_z|, is 0.54 with the
+    normal-force loads and 0.09 with the Kutta-Joukowski loads (measured): asserted > 0.4 and < 0.15, i.e. the
+    missing suction is the main part of the normal-force loads' non-conservation.  Conservation itself (drift -> 0
+    with dt) is not reached: docs/uvlm.md."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "bench"))
+    import uvlm_impulse
+
+    rel = {}
+    for loads in ("bernoulli", "kutta_joukowski"):
+        drift, scale, status, flags = uvlm_impulse.run(8, 2, 40, 0.5, loads)
+        assert status == 0 and flags == 0
+        rel[loads] = drift[2] / scale[2]
+    assert rel["bernoulli"] > 0.4 and rel["kutta_joukowski"] < 0.15, rel

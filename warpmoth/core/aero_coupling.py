@@ -12,9 +12,11 @@ Design
   divided by the trapezoid weight: the wrench density F-bar_i in node axes that the forward sweep adds to the section
   loads of eqs (25)-(26) (``Model.section_wrench``); Lambda (20), F_j, the thorax dynamics, the powers and the
   metrics then take it unchanged.  Observations report it in the *stationary* slot (``aero_stationary_root``,
-  ``node_aero``, ``power_stationary``); the rotational and added-mass slots are zero.
+  ``node_aero``, ``power_stationary``); the rotational and added-mass slots are zero (imposed wings; passive wings
+  report the flat-plate added mass of the split below in the added-mass slot).
 - **No double counting.** Under "uvlm" the quasi-steady stationary, rotational and added-mass terms are switched off
-  (Model.aero_terms = 0, whatever aerodynamics.stationary / rotational / added_mass say): the lattice's potential flow
+  (Model.aero_terms = 0, whatever aerodynamics.stationary / rotational / added_mass say; passive wings keep the
+  flat-plate added mass, whose explicit counterpart is subtracted: the split below): the lattice's potential flow
   already holds the circulatory force of the translating wing (the bound circulation that satisfies no-penetration
   and the Kutta condition: the stationary term's attached-flow counterpart), the pitch-rate part of that circulation
   (the rotational term: no-penetration at every collocation point sees the section's rotation), and the
@@ -24,16 +26,61 @@ Design
   aerodynamic force and power are exactly zero; with rho = 0 the run equals the quasi-steady one at rho = 0).
 - **Time coupling.** The lattice is solved once per time step, at the step's start state y_n (t_n: geometry,
   velocities, wake shed and convected by one row), and its wrench is held constant over the step's RK4 (or ROS2)
-  stages.  The loads an observation reports at t_n are therefore exactly the lattice's loads at t_n.  For imposed
-  wings tethered (or prescribed) the wing motion does not depend on the loads, so the coupling adds no error: the
-  outputs converge in dt as the lattice does (dGamma/dt by BDF2, the wake rows one per step).  In free flight the
-  held loads are a first-order (in dt) forcing of the thorax; the added-mass part of the lattice's force is then
-  explicit (lagged by up to one step), which is stable when the air's added mass is small against the mass it
-  accelerates: for imposed wings that is the whole moth (the wings' flat-plate added mass rho pi c^2/4 over the span,
-  rho pi c_max^2 l / 6 for the elliptic chord, is 0.031 g per hawkmoth wing, 0.06 g for two against the moth's 1.8 g),
-  measured stable and first-order convergent in tests/core/test_uvlm_coupling.py.  Passive wings are refused: their
-  modal dynamics would see an explicit added mass comparable to the wing's own (0.031 g against the 0.09 g hawkmoth
-  wing), the case issue 22 warns about.
+  stages (the Simulator's stages take Model.section_wrench as it is).  For imposed wings the loads an observation
+  reports at t_n are exactly the lattice's loads at t_n, and tethered (or prescribed) the wing motion does not depend
+  on the loads, so the coupling adds no error: the outputs converge in dt as the lattice does, at first order (mean
+  lift, N = 8, M = 2, tethered, periods 2: 0.028147, 0.028585, 0.028781, 0.028876 N at 200, 400, 800, 1600 steps a
+  period, differences shrinking x2.2, x2.1: one wake row per step).  In free flight the held loads are a
+  first-order (in dt) forcing of the thorax; the added-mass part of the lattice's force is then explicit (lagged by
+  up to one step), which is stable when the air's added mass is small against the mass it accelerates (the model
+  problem below: below half of it): for imposed wings that is the whole moth (the wings' flat-plate added mass
+  rho pi c^2/4 over the span, rho pi c_max^2 l / 6 for the elliptic chord, is 0.031 g per hawkmoth wing, 0.06 g for
+  two against the moth's 1.8 g), measured stable and first-order convergent in tests/core/test_uvlm_coupling.py.
+- **Passive wings: why the explicit added mass fails.** The lattice's added-mass reaction is its dGamma/dt pressure,
+  dGamma/dt = c0 Gamma_n + c1 Gamma_n-1 + c2 Gamma_n-2 (BDF2, warpmoth/core/uvlm.py dgamma_dt_weights), each Gamma
+  solved from the surface velocities at its step start: a function of the velocities up to t_n, held over the step,
+  i.e. an explicit added mass in the wing's own modal dynamics. Model problem (one mode, structural mass m_s, lattice
+  added mass m_L, held force -m_L D(v)_n, RK4 exact for a constant force): v_n+1 = v_n - mu (3 v_n - 4 v_n-1 + v_n-2)
+  / 2, mu = m_L / m_s, characteristic polynomial z^3 + (3 mu / 2 - 1) z^2 - 2 mu z + mu / 2 (z = 1: the free drift),
+  stable iff -1 <= mu <= 1/2 (a root z = -1 at mu = 1/2), whatever dt: no step size cures it. On the hawkmoth the
+  flat-plate added mass lowers the held wing's first mode from 89 to 75 Hz (N = 8: m_a / m_s = (89 / 75)^2 - 1 = 0.41
+  in that mode); the lattice's is about (1 + 1/M) times the 2-D flat plate's, less by the finite span. Measured with
+  the explicit coupling (hawkmoth-passive, tethered, N = 8, M = 2, RK4, before the split; CPU): stable at rho = 1.2
+  (two periods) and 1.4 (one period), first order in dt (mean lift of period 2: 0.044857, 0.045138, 0.045278 N at 640,
+  1280, 2560 steps a period, differences 2.80e-4, 1.40e-4; modal coordinates at t/T = k/8: 3.32e-2, 1.68e-2), but
+  diverged at rho = 1.6 (step 419 of 1000 a period), 2.0 (step 35), 2.4 (step 21; step 22 at 2000 steps a period: the
+  dt-independent instability of the model problem) and 4.8 (step 8): sea-level air is within x1.33 of the edge.
+- **Passive wings: the added-mass split** (Model.added_mass_split, kernels/aero_coupling.py section_wrench_density).
+  The flat-plate added mass of the quasi-steady model stays in the sweeps exactly as there (kernels/aerodynamics.py:
+  M_add in the section inertia, so in M_qq and M_j: implicit; its velocity part F_v in F-bar, at every stage), and the
+  held wrench is the lattice's minus its flat-plate counterpart at t_n,
+      F-bar_held = F_lat,n - F_cp,n,   F_cp,n = F_v(y_n) - M_add D(eta)_n,
+  the quasi-steady added-mass force F_add = F_v - M_add eta_dot at t_n with the node acceleration replaced by D(eta)_n
+  = c0 eta_n + c1 eta_n-1 + c2 eta_n-2: the lattice's own weights on the same step starts (eta the node twist in node
+  axes; the wind's part of d(eta_r)/dt is in F_v, as in kernels/aerodynamics.py). *Nothing is counted twice:* at a
+  stage state y the wing feels F_lat,n + [F_add(y) - F_cp,n] = F_lat,n + [F_v(y) - F_v(y_n)] - M_add [eta_dot(y) -
+  D(eta)_n]; both brackets vanish as dt -> 0 (at first order: the held wrench makes the acceleration jump at every
+  step start), so the coupled load is the lattice's, its added mass counted once: the flat plate's is added implicitly
+  once and subtracted explicitly once. *Stable:* only (m_L - m_a) D(v) stays explicit, against m_s + m_a: the model
+  problem with mu' = (m_L - m_a) / (m_s + m_a), stable iff m_L <= 1.5 m_a + 0.5 m_s, for any density while the
+  lattice's added mass is at most 1.5 times the flat plate's (2-D: M >= 2; the finite span lowers it). Measured stable
+  (N = 8, M = 2, 1000 steps a period, one period) at rho = 2.4, 4.8, 12 (max |q| 21.5, 26.0, 33.9 against 18.3 at
+  1.2), and M = 1 at rho = 4.8 (640 steps), ROS2 at 100 steps a period, free flight. *Converges* at first order, the
+  order of the held wrench and of the lattice itself (above; RK4's fourth order is the structure's with given loads):
+  hawkmoth-passive tethered, N = 8, M = 2, mean lift of period 2: 0.044835, 0.045127, 0.045272 N at 640, 1280, 2560
+  steps a period (differences 2.92e-4, 1.45e-4, x2.0; modal coordinates 3.25e-2, 1.62e-2, x2.0; extrapolated 0.04542
+  N), within 2.2e-5, 1.1e-5, 0.6e-5 N of the explicit coupling (the same limit). tests/core/test_uvlm_passive.py (2 +
+  2 modes, 200-800 steps a period): the explicit coupling diverges at rho = 2.4 (step 28), the split stays within
+  twice the vacuum amplitude; mean lift and modal coordinates converge x2.2 per halved step; the coupled load minus
+  the lattice's shrinks x3.0, x2.4 (1.9 % of the flat-plate added-mass force at 800 steps). *First steps:* no history
+  at the first solve (D = 0: F_cp = F_v), Euler at the second, then BDF2; the lattice's impulsive start (fluid at
+  rest, wing moving) reaches the wing in full, resisted by m_s + m_a (a velocity change -m_L v0 / (m_s + m_a), near an
+  implicit coupling's -m_L v0 / (m_s + m_L); explicit: -m_L v0 / m_s). *Reports:* the stationary slot holds F_lat -
+  F_cp, the added-mass slot the flat-plate force at the solved acceleration; their sum is the lattice's load at t_n
+  plus the bracket at t_n (first order after the start, O(1/dt) in the first steps). Under "uvlm"
+  aerodynamics.added_mass does not switch the split (the lattice holds the added mass either way); imposed wings have
+  no split (M_add = 0, as above). The RK4 step check (warpmoth/core/stability.py) sees the split's modal mass (M_add
+  included, as in the quasi-steady model) and refuses a too coarse step before the run's first lattice solve.
 - **Wake.** Prescribed by default (the wake moves with the wind) and kept for 0.25 periods: in hover a prescribed
   wake stays in the stroke plane, and kept for a whole period the wings fly back through it (tethered hawkmoth,
   N = 8, M = 2, 40 steps: mean lift -0.009 N vs +0.022 N quasi-steady); the near wake of the current half-stroke
@@ -46,7 +93,8 @@ Design
 - **Start.** Each run starts the lattice from rest (no bound circulation, no wake): the first step is an impulsive
   start (the added-mass spike of the wing already moving at t = 0; the period means skip the first period).  In free
   flight with initial.zero_momentum the thorax starts with zero structural momentum (M_add = 0 under "uvlm"); the
-  impulsive start then hands the fluid its impulse and the body the opposite one.
+  impulsive start then hands the fluid its impulse and the body the opposite one.  (Passive wings: the zero
+  impulse includes the flat-plate fluid impulse M_add eta_r of the split, while the lattice starts from rest.)
 - **One trajectory.** The lattice advances with the simulation: a Simulator under "uvlm" steps one trajectory forward
   (each step or observation at the lattice's time reuses its solve, one step later advances it, a state at the
   lattice's start time restarts it from rest; any other time is refused by name); ``Simulator.run`` /
@@ -56,10 +104,10 @@ Design
 
 Memory and cost per instance (K = 2 (N - 1) M unknowns, L = ceil(wake_periods x steps_per_period) wake rows): memory
 :meth:`VortexLattice.memory_bytes` (s K^2 for the matrix plus s (K + 2 (N - 1) L + 6 N (L + 1)) per wake state, s = 8
-or 4 bytes) plus this module's s (12 N (M + 1) + 24 N) buffers (:func:`memory_bytes`, checked before allocating;
-the node-storage sweep buffer it also keeps is an observation's); segment evaluations per step: 4 K^2 (influence
-matrix) + K S_w (wake, S_w ~ 4 N L segments) and K^3/3 multiply-adds for the solve; a free wake adds
-(4 K + S_w) 2 N (L + 1).  E.g. the hawkmoth (N = 32, M = 4, 200 steps a period, one period of wake): K = 248,
+or 4 bytes) plus this module's s (12 N (M + 1) + 24 N + 36 N a) buffers (a = 1 with passive wings; :func:`memory_bytes`,
+checked before allocating; the node-storage sweep buffer it also keeps is an observation's); segment evaluations per
+step: 4 K^2 (influence matrix) + K S_w (wake, S_w ~ 4 N L segments) and K^3/3 multiply-adds for the solve; a free wake
+adds (4 K + S_w) 2 N (L + 1).  E.g. the hawkmoth (N = 32, M = 4, 200 steps a period, one period of wake): K = 248,
 L = 200, ~0.9 MB and ~6.6e6 segment evaluations per step and instance.
 """
 
@@ -70,10 +118,10 @@ import warp as wp
 
 from warpmoth.core import resources
 from warpmoth.core.errors import ResourceError, SceneError
+from warpmoth.core.scene import ELASTIC_STRAINS
 from warpmoth.core.state import allocate
-from warpmoth.core.uvlm import VortexLattice, wake_rows_for
+from warpmoth.core.uvlm import VortexLattice, dgamma_dt_weights, lattice_memory_bytes, wake_rows_for
 from warpmoth.kernels.aero_coupling import aero_coupling
-
 
 # the shed wake reaches its initial core (aerodynamics.uvlm.wake_core_fraction of the mean chord) at this age, in
 # periods (kernels/uvlm.py aged_core): the same age at any step down to 10 steps a period (so the model, not only its
@@ -81,18 +129,21 @@ from warpmoth.kernels.aero_coupling import aero_coupling
 WAKE_CORE_RAMP_PERIODS = 0.1
 
 
+def _passive(scene) -> bool:
+    """Whether a strain of ``scene`` is passive (the added-mass split of the module docstring is then on)."""
+    return any(scene[f"{e}.model"] == "passive" for e in ELASTIC_STRAINS)
+
+
 def memory_bytes(scene, batch: int) -> int:
     """Device bytes of the lattice of ``batch`` instances of ``scene`` (two states; warpmoth/core/uvlm.py
-    VortexLattice.memory_bytes) plus the coupling's buffers, before anything is allocated: per instance
-    s [K^2 + 9 P + 27 K + 9 W N + 3 W (N - 1) + 11 + 2 (K + K_w + 3 P_w) + 12 N (M + 1) + 24 N] + 4 (s = 8 or 4,
-    W = 2, K = W (N - 1) M, P = W N (M + 1), K_w = W (N - 1) L, P_w = W N (L + 1), L the wake rows)."""
+    lattice_memory_bytes, the count VortexLattice.memory_bytes gives) plus the coupling's buffers, before anything is
+    allocated: per instance s [12 N (M + 1) + 24 N + 36 N a] (s = 8 or 4; a = 1 with passive strains: the added-mass
+    split's three steps of node twists, else 0)."""
     s = 8 if scene["numerics.precision"] == "float64" else 4
     N, M, W = int(scene["numerics.nodes"]), int(scene["aerodynamics.uvlm.chordwise_panels"]), 2
     L = wake_rows_for(float(scene["aerodynamics.uvlm.wake_periods"]), int(scene["numerics.steps_per_period"]))
-    K, P, Kw, Pw = W * (N - 1) * M, W * N * (M + 1), W * (N - 1) * L, W * N * (L + 1)
-    per = s * (K * K + 9 * P + 27 * K + 9 * W * N + 3 * W * (N - 1) + 11 + 2 * (K + Kw + 3 * Pw)
-               + 12 * N * (M + 1) + 24 * N) + 4  # fmt: skip
-    return int(batch) * per
+    own = s * (12 * N * (M + 1) + 24 * N + 36 * N * int(_passive(scene)))
+    return lattice_memory_bytes(batch, N, M, W, L, s) + int(batch) * own
 
 
 def check_memory(scene, batch: int, device: str):
@@ -122,6 +173,7 @@ class AeroCoupling:
         self.M = int(scene["aerodynamics.uvlm.chordwise_panels"])
         self.wake_rows = wake_rows_for(float(scene["aerodynamics.uvlm.wake_periods"]), model.steps_per_period)
         self.dt = float(model.arrays["dt"][0])
+        self.split = bool(model.added_mass_split)  # passive wings: the added-mass split (module docstring)
         check_memory(scene, self.B, sim.device)
         self.lattice = VortexLattice(
             batch=self.B, sections=self.N, chordwise=self.M, wings=2, wake_rows=self.wake_rows,
@@ -130,7 +182,7 @@ class AeroCoupling:
             wake_core_fraction=float(scene["aerodynamics.uvlm.wake_core_fraction"]),
             core_growth=float(scene["aerodynamics.uvlm.core_growth"]),
             wake_core_ramp_time=WAKE_CORE_RAMP_PERIODS * self.dt * model.steps_per_period,
-            precision=model.precision, device=sim.device,
+            loads=scene["aerodynamics.uvlm.loads"], precision=model.precision, device=sim.device,
         )  # fmt: skip
         S, dev, B, N, M = sim.scalar_type, sim.device, self.B, self.N, self.M
         self.kernels = aero_coupling(S)
@@ -141,6 +193,9 @@ class AeroCoupling:
         self.Xdot = wp.zeros((B, 2 * N * (M + 1)), dtype=vec3, device=dev)
         self.node_point = wp.zeros((B, 2 * N), dtype=vec3, device=dev)
         self.node_frame = wp.zeros((B, 2, N), dtype=mat33, device=dev)
+        # the added-mass split: the node twists at the last three solves (ring buffer; a stand-in without the split)
+        shape = (B, 2, N) if self.split else (1, 1, 1)
+        self.eta_hist = [wp.zeros(shape, dtype=sim.vec6, device=dev) for _ in range(3)]
         self.loads = None
         self.reset()
 
@@ -148,13 +203,20 @@ class AeroCoupling:
         """Device bytes of the lattice (two states) and of this coupling's buffers, for the whole batch."""
         s = 8 if self.sim.model.precision == "float64" else 4
         B, N, M = self.B, self.N, self.M
-        return self.lattice.memory_bytes() + s * B * (2 * 3 * 2 * N * (M + 1) + 3 * 2 * N + 9 * 2 * N)
+        return self.lattice.memory_bytes() + s * B * (2 * 3 * 2 * N * (M + 1) + 3 * 2 * N + 9 * 2 * N
+                                                      + 3 * 6 * 2 * N * int(self.split))  # fmt: skip
 
     def reset(self):
         """Start the lattice from rest (no circulation, no wake) at the next ``ensure``."""
         self.states = [self.lattice.new_state(), self.lattice.new_state()]
         self.lattice.flags.zero_()
+        for a in self.eta_hist:
+            a.zero_()
         self.dt = float(self.sim.model.arrays["dt"][0])  # Simulator.set_params may give a new (uniform) frequency
+        # the cores are sized from each instance's geometry at its first step (warpmoth/core/uvlm.py): new designs
+        # (set_params) get their own, the same design the same again; the wake's core ramp is a time in periods
+        self.lattice.reset_cores()
+        self.lattice.wake_core_ramp_time = WAKE_CORE_RAMP_PERIODS * self.dt * self.sim.model.steps_per_period
         self.time = None
         self.start = None
         self.solves = 0
@@ -200,11 +262,23 @@ class AeroCoupling:
             dt=self.dt, moment_points=self.node_point,
         )  # fmt: skip
         self.states = [s_out, s_in]
+        c, n, S = self.split_weights(), self.solves, sim.scalar_type
+        er = self.eta_hist
         wp.launch(k.section_wrench_density, dim=(B, 2, N), device=dev,
                   inputs=[sim.model_data, self.loads.section_force, self.loads.section_moment, self.node_frame,
-                          self.lattice.flags, sim.scalar_type(float("nan"))],
-                  outputs=[sim.model_data.section_wrench])  # fmt: skip
+                          self.lattice.flags, S(float("nan")), int(self.split), self.sweep.node_Ma,
+                          self.sweep.node_Fav, self.sweep.node_eta, er[(n - 1) % 3], er[(n - 2) % 3],
+                          S(c[0]), S(c[1]), S(c[2])],
+                  outputs=[sim.model_data.section_wrench, er[n % 3]])  # fmt: skip
         self.solves += 1
+
+    def split_weights(self) -> tuple[float, float, float]:
+        """(c0, c1, c2) of the added-mass split's D(eta) at this solve (module docstring): zero at the first solve
+        (no history), the lattice's Euler weights at the second, then its dGamma/dt weights (BDF2 by default)."""
+        if not self.split or self.solves == 0:
+            return 0.0, 0.0, 0.0
+        scheme = getattr(self.lattice, "time_derivative", "bdf2")
+        return dgamma_dt_weights(self.dt, self.dt if self.solves >= 2 else 0.0, scheme)
 
     def geometry(self) -> dict[str, np.ndarray]:
         """Host copies of the last solve's lattice vertices and velocities [B, 2, N, M + 1, 3] (world frame)."""

@@ -134,7 +134,7 @@ class Model:
         self.aero_model = _AERO_MODEL[scene["aerodynamics.model"]]
         if self.aero_model == AeroModel.UVLM:
             terms = AeroTerms(0)  # the lattice's potential flow holds the stationary, rotational and added-mass loads
-        self.aero_terms = terms
+        self.aero_terms = terms  # passive wings under "uvlm": the flat-plate added mass (after _passive_model)
         self.zero_momentum = bool(scene["initial.zero_momentum"]) and self.mode == Mode.FREE
         if params is not None and not isinstance(params, dict):
             raise SceneError(
@@ -193,6 +193,13 @@ class Model:
 
         self.laws = {name: law(base, deg) for base, (name, deg) in LAW_FIELDS.items()}
         self._passive_model(scene, val, A, span, lef)
+        # passive wings under "uvlm": the added-mass split of warpmoth/core/aero_coupling.py: the flat-plate added mass
+        # stays in the section inertia (implicit in the modal dynamics) and the coupling subtracts its counterpart
+        # at t_n from the lattice's held wrench (whatever aerodynamics.added_mass says: the lattice holds the added
+        # mass, the split only moves its flat-plate part into the inertia)
+        self.added_mass_split = self.aero_model == AeroModel.UVLM and self.passive
+        if self.added_mass_split:
+            self.aero_terms = AeroTerms.ADDED_MASS
         A["section_wrench"] = np.zeros((B, 2, self.nodes if self.aero_model == AeroModel.UVLM else 1, 6))
         if self.aero_model == AeroModel.UVLM:
             self._check_uvlm(scene, A)
@@ -201,15 +208,7 @@ class Model:
         self.dt = A["dt"].copy()
 
     def _check_uvlm(self, scene, A):
-        """What aerodynamics.model = "uvlm" does not support yet, refused by name (warpmoth/core/aero_coupling.py)."""
-        if self.passive:
-            passive = [e for e in ELASTIC_STRAINS if scene[f"{e}.model"] == "passive"]
-            raise SceneError(
-                f"aerodynamics.model = 'uvlm' with passive strains ({', '.join(k + '.model' for k in passive)} = "
-                "'passive'): not supported yet (the lattice's added-mass force would be explicit in the wing's own "
-                "modal dynamics, see warpmoth/core/aero_coupling.py): use imposed strains or aerodynamics.model = "
-                "'quasi_steady'"
-            )
+        """What aerodynamics.model = "uvlm" does not support, refused by name (warpmoth/core/aero_coupling.py)."""
         dt = A["dt"]
         if np.any(dt != dt[0]):
             raise SceneError(

@@ -271,6 +271,12 @@ class VortexLattice:
         return UVLMState(gamma=z((self.B, self.K)), gamma_prev=z((self.B, self.K)),
                          wake_points=z((self.B, self.Pw), self.k.vec3), wake_gamma=z((self.B, self.Kw)))
 
+    def reset_cores(self) -> None:
+        """Size the bound and wake cores again from the geometry of the next step (as at the first step): for a new
+        trajectory of other designs.  Radii given with set_core_radius / set_wake_core_radius are forgotten."""
+        self._core_set = False
+        self._wake_core_set = False
+
     def set_core_radius(self, core_radius) -> None:
         """Per-instance core radius (length units), shape (B,) or a scalar."""
         rc = np.broadcast_to(np.asarray(core_radius, dtype=np.float64), (self.B,))
