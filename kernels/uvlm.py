@@ -99,8 +99,9 @@ import types
 import warp as wp
 
 from .spatial import scalar_types
+from .uvlm_loads import kutta_joukowski_loads
+from .uvlm_solve import FLAG_SINGULAR, dense_solve_kernels  # noqa: F401  (FLAG_SINGULAR: the solve's flag)
 
-FLAG_SINGULAR = 1  # solve_dense: a zero or non-finite pivot / solution in this instance
 FLAG_DIVERGED = 2  # convect_wake (free wake): an induced speed above the instance's bound, or a non-finite one
 
 
@@ -358,139 +359,8 @@ def uvlm(S):
         v_wake[b, c] = v
         rhs[b, c] = -wp.dot(v_kin[b, c] + v, normal[b, c])
 
-    @wp.kernel(module=MOD)
-    def solve_dense(A: wp.array(dtype=S), rhs: wp.array2d(dtype=S), K: int, B: int, inter: int,
-                    gamma: wp.array2d(dtype=S), flag: wp.array(dtype=int)):
-        """gamma[b] = A(b)^-1 rhs[b] by Gaussian elimination with partial pivoting, one thread per instance; A and
-        rhs are scratch (overwritten by the factors).  A zero or non-finite pivot flags the instance and zeroes its
-        gamma."""
-        b = wp.tid()
-        bad = int(0)
-        for col in range(K):
-            piv = col
-            amax = wp.abs(A[mat_index(b, col, col, K, B, inter)])
-            for r in range(col + 1, K):
-                a = wp.abs(A[mat_index(b, r, col, K, B, inter)])
-                if a > amax:
-                    amax = a
-                    piv = r
-            if not (amax > zero) or not wp.isfinite(amax):
-                bad = 1
-                break
-            if piv != col:
-                for cc in range(col, K):
-                    i0 = mat_index(b, col, cc, K, B, inter)
-                    i1 = mat_index(b, piv, cc, K, B, inter)
-                    t = A[i0]
-                    A[i0] = A[i1]
-                    A[i1] = t
-                t = rhs[b, col]
-                rhs[b, col] = rhs[b, piv]
-                rhs[b, piv] = t
-            inv = S(1.0) / A[mat_index(b, col, col, K, B, inter)]
-            for r in range(col + 1, K):
-                f = A[mat_index(b, r, col, K, B, inter)] * inv
-                if f != zero:
-                    for cc in range(col + 1, K):
-                        i1 = mat_index(b, r, cc, K, B, inter)
-                        A[i1] = A[i1] - f * A[mat_index(b, col, cc, K, B, inter)]
-                    rhs[b, r] = rhs[b, r] - f * rhs[b, col]
-        if bad == 0:
-            for q in range(K):
-                r = K - 1 - q
-                s = rhs[b, r]
-                for cc in range(r + 1, K):
-                    s = s - A[mat_index(b, r, cc, K, B, inter)] * gamma[b, cc]
-                x = s / A[mat_index(b, r, r, K, B, inter)]
-                if not wp.isfinite(x):
-                    bad = 1
-                gamma[b, r] = x
-        if bad != 0:
-            flag[b] = flag[b] | FLAG_SINGULAR
-            for r in range(K):
-                gamma[b, r] = zero
-
-    # --- the same elimination with parallelism inside an instance (the CUDA solve): one launch per pivot column,
-    # threads over (row, instance); the host launches lu_pivot + lu_eliminate for col = 0..K-1, lu_back_substitute
-    # for col = K-1..0, then lu_finish (warpmoth/core/uvlm.py VortexLattice._solve_columns, graph-captured on CUDA).
-    # Same operations in the same order per entry as solve_dense (tests/kernels/test_uvlm.py compares them).
-    @wp.kernel(module=MOD)
-    def lu_pivot(A: wp.array(dtype=S), rhs: wp.array2d(dtype=S), col: int, K: int, B: int, inter: int,
-                 bad: wp.array(dtype=int)):
-        """Partial pivoting of column col of instance b: swap the row of the largest |A[r, col]|, r >= col, into
-        row col (columns >= col and rhs); a zero or non-finite pivot marks the instance bad."""
-        b = wp.tid()
-        if bad[b] != 0:
-            return
-        piv = col
-        amax = wp.abs(A[mat_index(b, col, col, K, B, inter)])
-        for r in range(col + 1, K):
-            a = wp.abs(A[mat_index(b, r, col, K, B, inter)])
-            if a > amax:
-                amax = a
-                piv = r
-        if not (amax > zero) or not wp.isfinite(amax):
-            bad[b] = 1
-            return
-        if piv != col:
-            for cc in range(col, K):
-                i0 = mat_index(b, col, cc, K, B, inter)
-                i1 = mat_index(b, piv, cc, K, B, inter)
-                t = A[i0]
-                A[i0] = A[i1]
-                A[i1] = t
-            t = rhs[b, col]
-            rhs[b, col] = rhs[b, piv]
-            rhs[b, piv] = t
-
-    @wp.kernel(module=MOD)
-    def lu_eliminate(A: wp.array(dtype=S), rhs: wp.array2d(dtype=S), col: int, K: int, B: int, inter: int,
-                     bad: wp.array(dtype=int)):
-        """Row r > col of instance b minus f = A[r, col] / A[col, col] times the pivot row (thread (r, b): rows are
-        independent once the pivot row is fixed)."""
-        r, b = wp.tid()
-        if r <= col or bad[b] != 0:
-            return
-        inv = S(1.0) / A[mat_index(b, col, col, K, B, inter)]
-        f = A[mat_index(b, r, col, K, B, inter)] * inv
-        if f != zero:
-            for cc in range(col + 1, K):
-                i1 = mat_index(b, r, cc, K, B, inter)
-                A[i1] = A[i1] - f * A[mat_index(b, col, cc, K, B, inter)]
-            rhs[b, r] = rhs[b, r] - f * rhs[b, col]
-
-    @wp.kernel(module=MOD)
-    def lu_back_substitute(A: wp.array(dtype=S), rhs: wp.array2d(dtype=S), col: int, K: int, B: int, inter: int,
-                           bad: wp.array(dtype=int), x: wp.array2d(dtype=S)):
-        """Back substitution, column-oriented: x[col] = rhs[col] / U[col, col] (final: the columns > col are done),
-        then rhs[r] -= U[r, col] x[col] for the rows r < col (thread (r, b))."""
-        r, b = wp.tid()
-        if r > col or bad[b] != 0:
-            return
-        xc = rhs[b, col] / A[mat_index(b, col, col, K, B, inter)]
-        if r == col:
-            x[b, col] = xc
-        else:
-            rhs[b, r] = rhs[b, r] - A[mat_index(b, r, col, K, B, inter)] * xc
-
-    @wp.kernel(module=MOD)
-    def lu_finish(x: wp.array2d(dtype=S), K: int, bad: wp.array(dtype=int), gamma: wp.array2d(dtype=S),
-                  flag: wp.array(dtype=int)):
-        """gamma[b] = x[b], or zero with FLAG_SINGULAR when the elimination failed or x is not finite (solve_dense's
-        rule)."""
-        b = wp.tid()
-        fail = bad[b]
-        if fail == 0:
-            for r in range(K):
-                if not wp.isfinite(x[b, r]):
-                    fail = 1
-        for r in range(K):
-            if fail != 0:
-                gamma[b, r] = zero
-            else:
-                gamma[b, r] = x[b, r]
-        if fail != 0:
-            flag[b] = flag[b] | FLAG_SINGULAR
+    solve = dense_solve_kernels(S, MOD, mat_index)
+    kj = kutta_joukowski_loads(S, MOD, lattice_velocity)
 
     @wp.kernel(module=MOD)
     def panel_loads(
@@ -532,98 +402,6 @@ def uvlm(S):
         p = rho[b] * (wp.dot(V, tau_c[b, k]) * d_c + wp.dot(V, tau_s[b, k]) * d_s + dGdt)
         dp[b, k] = p
         force[b, k] = p * area[b, k] * normal[b, k]
-
-    @wp.func
-    def ring_point_velocity(Xdot: wp.array2d(dtype=vec3), b: int, g: int, M: int) -> vec3:
-        """Velocity of ring vertex g: the same blend of the surface vertices' velocities as ring_grid's positions."""
-        j = g % (M + 1)
-        if j < M:
-            return Xdot[b, g] + S(0.25) * (Xdot[b, g + 1] - Xdot[b, g])
-        return Xdot[b, g] + S(0.25) * (Xdot[b, g] - Xdot[b, g - 1])
-
-    @wp.func
-    def segment_kj_force(
-        ring_pts: wp.array2d(dtype=vec3), Xdot: wp.array2d(dtype=vec3), gamma: wp.array2d(dtype=S),
-        wake_pts: wp.array2d(dtype=vec3), wake_gamma: wp.array2d(dtype=S), n_wake: int, b: int, ga: int, gb: int,
-        g_net: S, wind: vec3, W: int, N: int, M: int, L: int, rc: S, rw0: S, ramp: S, growth_dt: S,
-    ) -> vec3:
-        """Kutta-Joukowski force per unit density on the bound segment ring_pts[ga] -> ring_pts[gb] of net
-        circulation g_net: g_net (V x l), V the air's velocity relative to the segment at its midpoint (wind plus
-        the velocity induced there by every bound and wake ring, minus the segment's own velocity), l = b - a
-        (Katz & Plotkin sec. 12.3 / 13.12, Simpson, Palacios & Murua 2013 eq. 10).  The segment's own line and the
-        collinear segment of its neighbour induce exactly zero on it (segment_velocity on the line)."""
-        a = ring_pts[b, ga]
-        c = ring_pts[b, gb]
-        mid = S(0.5) * (a + c)
-        v_seg = S(0.5) * (ring_point_velocity(Xdot, b, ga, M) + ring_point_velocity(Xdot, b, gb, M))
-        V = wind - v_seg + lattice_velocity(ring_pts, gamma, wake_pts, wake_gamma, n_wake, b, mid, W, N, M, L, rc,
-                                            rw0, ramp, growth_dt, 1)
-        return g_net * wp.cross(V, c - a)
-
-    @wp.kernel(module=MOD)
-    def panel_loads_kutta_joukowski(
-        gamma: wp.array2d(dtype=S), gamma_prev: wp.array2d(dtype=S), gamma_prev2: wp.array2d(dtype=S),
-        ring_pts: wp.array2d(dtype=vec3), Xdot: wp.array2d(dtype=vec3), wind: wp.array(dtype=vec3),
-        wake_pts: wp.array2d(dtype=vec3), wake_gamma: wp.array2d(dtype=S), n_wake: int,
-        normal: wp.array2d(dtype=vec3), area: wp.array2d(dtype=S), apply_pt: wp.array2d(dtype=vec3),
-        rho: wp.array(dtype=S), core: wp.array(dtype=S), wake_core: wp.array(dtype=S), wake_ramp: wp.array(dtype=S),
-        growth_dt: wp.array(dtype=S), c0: S, c1: S, c2: S, W: int, N: int, M: int, L: int,
-        dp: wp.array2d(dtype=S), force: wp.array2d(dtype=vec3), couple: wp.array2d(dtype=vec3),
-    ):
-        """Panel loads as Kutta-Joukowski forces on the bound vortex segments plus the unsteady term (the
-        ``loads = "kutta_joukowski"`` option; Simpson, Palacios & Murua, J. Aircraft 50(6), 2013, eqs. 10-11, the
-        form PteraSoftware uses): F_k = rho sum_seg G_seg (V_seg x l_seg) + rho dGamma_k/dt A_k n_k.  Each panel
-        takes its leading (spanwise) segment, net G_k - G_(k, j-1) (G_k at the leading edge), its outboard
-        chordwise leg R[i+1, j] -> R[i+1, j+1], net G_k - G_(i+1, j) (G_k at the last strip), and at the first
-        strip its inboard leg R[i, j+1] -> R[i, j], net G_k; every bound segment but the trailing-edge line (net
-        Gamma_TE(t) - Gamma_TE(t - dt), the shed vortex, left out as in K&P 13.12 and PteraSoftware) once.  With V
-        the full local velocity at each segment (the bound sheet's own induced velocity included) the force holds the
-        leading-edge suction: the force obeys the impulse theorem in every direction (tests/kernels/test_uvlm.py),
-        at 2 or 3 lattice_velocity evaluations (4 K + S_w segments each) per panel.  force[b, k] acts at
-        apply_pt[b, k] with the couple couple[b, k] (the segments' moments about that point); dp is the force's
-        normal component per area."""
-        b, k = wp.tid()
-        j = k % M
-        wi = k // M
-        i = wi % (N - 1)
-        w = wi // (N - 1)
-        g = (w * N + i) * (M + 1) + j
-        G = gamma[b, k]
-        rc = core[b]
-        rw0 = wake_core[b]
-        ramp = wake_ramp[b]
-        gd = growth_dt[b]
-        U = wind[b]
-        P = apply_pt[b, k]
-        g_lead = G
-        if j > 0:
-            g_lead = G - gamma[b, k - 1]
-        f = segment_kj_force(ring_pts, Xdot, gamma, wake_pts, wake_gamma, n_wake, b, g, g + M + 1, g_lead, U, W, N, M,
-                             L, rc, rw0, ramp, gd)
-        mo = wp.cross(S(0.5) * (ring_pts[b, g] + ring_pts[b, g + M + 1]) - P, f)
-        g_out = G
-        if i < N - 2:
-            g_out = G - gamma[b, k + M]
-        fo = segment_kj_force(ring_pts, Xdot, gamma, wake_pts, wake_gamma, n_wake, b, g + M + 1, g + M + 2, g_out, U,
-                              W, N, M, L, rc, rw0, ramp, gd)
-        f += fo
-        mo += wp.cross(S(0.5) * (ring_pts[b, g + M + 1] + ring_pts[b, g + M + 2]) - P, fo)
-        if i == 0:
-            fi = segment_kj_force(ring_pts, Xdot, gamma, wake_pts, wake_gamma, n_wake, b, g + 1, g, G, U, W, N, M, L,
-                                  rc, rw0, ramp, gd)
-            f += fi
-            mo += wp.cross(S(0.5) * (ring_pts[b, g + 1] + ring_pts[b, g]) - P, fi)
-        dGdt = c0 * G + c1 * gamma_prev[b, k] + c2 * gamma_prev2[b, k]
-        n = normal[b, k]
-        # the ring's own area along +n (minus its vector area with the corners in circulation order, the area whose
-        # Gamma the fluid impulse counts): -d(rho Gamma S_ring)/dt = rho dGamma/dt A_ring + the segments' motion
-        A_ring = S(0.5) * wp.cross(ring_pts[b, g + 1] - ring_pts[b, g + M + 1], ring_pts[b, g + M + 2] - ring_pts[b, g])
-        F = rho[b] * (f + dGdt * A_ring)
-        force[b, k] = F
-        couple[b, k] = rho[b] * mo
-        dp[b, k] = zero
-        if area[b, k] > zero:
-            dp[b, k] = wp.dot(F, n) / area[b, k]
 
     @wp.kernel(module=MOD)
     def section_loads(
@@ -816,13 +594,13 @@ def uvlm(S):
         panel_geometry=panel_geometry,
         influence_matrix=influence_matrix,
         wake_velocity_rhs=wake_velocity_rhs,
-        solve_dense=solve_dense,
-        lu_pivot=lu_pivot,
-        lu_eliminate=lu_eliminate,
-        lu_back_substitute=lu_back_substitute,
-        lu_finish=lu_finish,
+        solve_dense=solve.solve_dense,
+        lu_pivot=solve.lu_pivot,
+        lu_eliminate=solve.lu_eliminate,
+        lu_back_substitute=solve.lu_back_substitute,
+        lu_finish=solve.lu_finish,
         panel_loads=panel_loads,
-        panel_loads_kutta_joukowski=panel_loads_kutta_joukowski,
+        panel_loads_kutta_joukowski=kj.panel_loads_kutta_joukowski,
         section_loads=section_loads,
         total_loads=total_loads,
         leading_edge_points=leading_edge_points,
