@@ -211,13 +211,12 @@ def test_what_uvlm_refuses_by_name(tmp_path):
         warpmoth.load_scene("hawkmoth", {"aerodynamics.uvlm.wake_periods": 0.0})
     with pytest.raises(SceneError, match="chordwise_panels"):
         warpmoth.load_scene("hawkmoth", {"aerodynamics.uvlm.chordwise_panels": 0})
-    # a checkpointed run finishes, but an interrupted one cannot be resumed (the wake is not checkpointed)
+    # a checkpointed run finishes, and an interrupted one resumes (bitwise: tests/core/test_uvlm_resume.py)
     with pytest.raises(warpmoth.core.runner.RunInterrupted):
         warpmoth.Simulator(sc).run(periods=1, checkpoint=tmp_path / "ck", checkpoint_every=5, _stop_after_records=10)
-    with pytest.raises(SceneError, match="resuming"):
-        warpmoth.Simulator(sc).run(periods=1, checkpoint=tmp_path / "ck", checkpoint_every=5)
-    r = warpmoth.Simulator(sc).run(periods=1, checkpoint=tmp_path / "ck", checkpoint_every=5, restart=True)
-    assert r.status[0] == 0
+    sim = warpmoth.Simulator(sc)
+    r = sim.run(periods=1, checkpoint=tmp_path / "ck", checkpoint_every=5)
+    assert sim.resumed_from_step == 9 and r.status[0] == 0
 
 
 def test_memory_per_instance_is_bounded_by_the_wake_length():

@@ -99,8 +99,10 @@ Design
   (each step or observation at the lattice's time reuses its solve, one step later advances it, a state at the
   lattice's start time restarts it from rest; any other time is refused by name); ``Simulator.run`` /
   ``run_metrics`` restart it from rest.  No CUDA graph capture (the lattice step
-  is driven from the host), no resume from a checkpoint (the wake is not checkpointed), no gradients, one time step
-  for the whole batch.
+  is driven from the host), no gradients, one time step for the whole batch.
+- **Resume.** :meth:`AeroCoupling.state_dict` / :meth:`AeroCoupling.load_state_dict` carry everything that passes
+  from one solve to the next (:data:`STATE_VERSION`; the run checkpoints store it with every chunk,
+  warpmoth/core/checkpoint.py, and a resumed run equals the uninterrupted one bitwise: tests/core/test_uvlm_resume.py).
 
 Memory and cost per instance (K = 2 (N - 1) M unknowns, L = ceil(wake_periods x steps_per_period) wake rows): memory
 :meth:`VortexLattice.memory_bytes` (s K^2 for the matrix plus s (K + 2 (N - 1) L + 6 N (L + 1)) per wake state, s = 8
@@ -117,16 +119,24 @@ import numpy as np
 import warp as wp
 
 from warpmoth.core import resources
-from warpmoth.core.errors import ResourceError, SceneError
+from warpmoth.core.errors import CheckpointError, ResourceError, SceneError
 from warpmoth.core.scene import ELASTIC_STRAINS
 from warpmoth.core.state import allocate
-from warpmoth.core.uvlm import VortexLattice, dgamma_dt_weights, lattice_memory_bytes, wake_rows_for
+from warpmoth.core.uvlm import UVLMLoads, VortexLattice, dgamma_dt_weights, lattice_memory_bytes, wake_rows_for
 from warpmoth.kernels.aero_coupling import aero_coupling
 
 # the shed wake reaches its initial core (aerodynamics.uvlm.wake_core_fraction of the mean chord) at this age, in
 # periods (kernels/uvlm.py aged_core): the same age at any step down to 10 steps a period (so the model, not only its
 # discretisation, is the same at every dt: the outputs converge in dt)
 WAKE_CORE_RAMP_PERIODS = 0.1
+# the layout of AeroCoupling.state_dict (a checkpoint of another layout is refused by this number)
+STATE_VERSION = 1
+# AeroCoupling.state_dict: device arrays of the lattice (``lattice._<name>``) that a later step reads before writing
+# them (cores, the wake core's ramp, the flags: kept from step to step) or that its diagnostics read (the last step's
+# geometry and loads: VortexLattice.geometry / induced_velocity, AeroCoupling.loads); the rest of the lattice's
+# buffers (matrix, right-hand side, per-step inputs) are rewritten by every step before they are read
+_LATTICE_ARRAYS = ("core", "wake_core", "wake_ramp", "growth_dt", "speed_bound", "ring", "colloc", "normal", "area",
+                   "dp", "force", "apply", "couple", "sec_f", "sec_m", "strip_f", "tot_f", "tot_m", "mpts")  # fmt: skip
 
 
 def _passive(scene) -> bool:
@@ -285,3 +295,104 @@ class AeroCoupling:
         shape = (self.B, 2, self.N, self.M + 1, 3)
         return {"X": self.X.numpy().reshape(shape).astype(np.float64),
                 "Xdot": self.Xdot.numpy().reshape(shape).astype(np.float64)}  # fmt: skip
+
+    # ------------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict[str, np.ndarray]:
+        """Host copies of everything that carries over from one solve to the next (module docstring, Resume): the
+        lattice's current state (bound circulation of the last two steps, wake points and strengths, n_wake, steps,
+        dt; the other ping-pong state is written whole by the next step before it is read, kernels/uvlm.py
+        convect_wake / shed_wake_strengths: not kept), its per-instance cores, wake-core ramp and flags with their
+        bookkeeping (``_core_set``, ``_wake_core_set``, ``_rw0``, ``_ramp_dt``, wake_core_ramp_time), the last step's
+        geometry and loads (diagnostics), this coupling's time / start / solves / dt, the held wrench
+        (``model_data.section_wrench``: the next step at the same time reuses it), the added-mass split's
+        ``eta_hist`` and the Simulator's modal accelerations ``_qdd`` (the solve's sweep reads them).  Every entry is
+        a numpy array (0-d for scalars; None as NaN); the keys, shapes and dtypes depend only on the scene and batch
+        (:meth:`load_state_dict` checks them against this coupling's)."""
+        lat, st = self.lattice, self.states[0]
+        nan = float("nan")
+        out = {
+            "version": np.array(STATE_VERSION, dtype=np.int64),
+            "time": np.array(nan if self.time is None else self.time, dtype=np.float64),
+            "start": np.array(nan if self.start is None else self.start, dtype=np.float64),
+            "solves": np.array(self.solves, dtype=np.int64),
+            "dt": np.array(self.dt, dtype=np.float64),
+            "section_wrench": self.sim.model_data.section_wrench.numpy(),
+            "qdd": self.sim._qdd.numpy(),
+            "X": self.X.numpy(), "Xdot": self.Xdot.numpy(), "node_point": self.node_point.numpy(),
+            "node_frame": self.node_frame.numpy(),
+            **{f"eta_hist{i}": a.numpy() for i, a in enumerate(self.eta_hist)},
+            "gamma": st.gamma.numpy(), "gamma_prev": st.gamma_prev.numpy(), "wake_points": st.wake_points.numpy(),
+            "wake_gamma": st.wake_gamma.numpy(), "n_wake": np.array(st.n_wake, dtype=np.int64),
+            "steps": np.array(st.steps, dtype=np.int64), "state_dt": np.array(st.dt, dtype=np.float64),
+            "flags": lat.flags.numpy(),
+            **{f"lattice_{n}": getattr(lat, f"_{n}").numpy() for n in _LATTICE_ARRAYS},
+            "core_set": np.array(lat._core_set), "wake_core_set": np.array(lat._wake_core_set),
+            "rw0": np.asarray(getattr(lat, "_rw0", np.zeros(self.B)), dtype=np.float64).reshape(self.B).copy(),
+            "ramp_dt": np.array(nan if getattr(lat, "_ramp_dt", None) is None else lat._ramp_dt, dtype=np.float64),
+            "wake_core_ramp_time": np.array(lat.wake_core_ramp_time, dtype=np.float64),
+        }  # fmt: skip
+        return out
+
+    def load_state_dict(self, d: dict, where: str = "state"):
+        """Set this coupling (and its lattice) to a :meth:`state_dict` of a coupling of the same scene and batch: the
+        next ``ensure`` goes on from it as the saved coupling would have.  Refused (CheckpointError, corrupt, naming
+        the entry) before anything is changed: another version, a missing or unknown entry, another shape or dtype
+        than this coupling's, or bookkeeping that is not one this coupling reaches (n_wake = min(steps, wake rows):
+        VortexLattice.step sheds one row a step and keeps at most wake_rows; steps = solves: one lattice step per
+        solve; a time without a start or before it).  The runner checks that the time is the thorax state's."""
+
+        def refuse(what):
+            raise CheckpointError(f"{where}: the vortex-lattice state {what}: not what this run writes (written by "
+                                  "another version, re-forged or damaged): remove it (CLI: --restart)",
+                                  corrupt=True)  # fmt: skip
+
+        mine = self.state_dict()
+        if "version" in d and not (np.shape(d["version"]) == () and np.asarray(d["version"]).dtype.kind in "iu"
+                                   and int(d["version"]) == STATE_VERSION):  # fmt: skip
+            refuse(f"has version = {short_value(d['version'])}, this warpmoth reads version {STATE_VERSION}")
+        missing, unknown = sorted(set(mine) - set(d)), sorted(set(d) - set(mine))
+        if missing or unknown:
+            refuse(f"lacks {missing}" if missing else f"has unknown entries {unknown}")
+        for k, ref in mine.items():
+            v = np.asarray(d[k])
+            if v.shape != ref.shape or v.dtype != ref.dtype:
+                refuse(f"entry '{k}' has shape {v.shape} and dtype {v.dtype}, this run's is {ref.shape} {ref.dtype}")
+        solves, steps, n_wake = int(d["solves"]), int(d["steps"]), int(d["n_wake"])
+        time, start = float(d["time"]), float(d["start"])
+        if solves < 0 or steps != solves:
+            refuse(f"has solves = {solves}, steps = {steps}: must be equal and >= 0")
+        if n_wake != min(steps, self.wake_rows):
+            refuse(f"has n_wake = {n_wake}: must be min(steps, wake rows) = {min(steps, self.wake_rows)}")
+        if (solves > 0) != np.isfinite(time) or np.isfinite(time) != np.isfinite(start) or time < start:
+            refuse(f"has time = {time!r}, start = {start!r} after {solves} solves: both finite (time >= start) once "
+                   "solved, else both NaN")  # fmt: skip
+        if not (np.isfinite(float(d["dt"])) and float(d["dt"]) > 0):
+            refuse(f"has dt = {float(d['dt'])!r}: must be a finite number > 0")
+        lat, st = self.lattice, self.states[0]
+        self.time, self.start = (time, start) if solves > 0 else (None, None)
+        self.solves, self.dt = solves, float(d["dt"])
+        self.sim.model_data.section_wrench.assign(d["section_wrench"])
+        self.sim._qdd.assign(d["qdd"])
+        for name in ("X", "Xdot", "node_point", "node_frame"):
+            getattr(self, name).assign(d[name])
+        for i, a in enumerate(self.eta_hist):
+            a.assign(d[f"eta_hist{i}"])
+        for name in ("gamma", "gamma_prev", "wake_points", "wake_gamma"):
+            getattr(st, name).assign(d[name])
+        st.n_wake, st.steps, st.dt = n_wake, steps, float(d["state_dt"])
+        lat.flags.assign(d["flags"])
+        for n in _LATTICE_ARRAYS:
+            getattr(lat, f"_{n}").assign(d[f"lattice_{n}"])
+        lat._core_set, lat._wake_core_set = bool(d["core_set"]), bool(d["wake_core_set"])
+        lat._rw0 = np.array(d["rw0"], dtype=np.float64)
+        lat._ramp_dt = None if np.isnan(float(d["ramp_dt"])) else float(d["ramp_dt"])
+        lat.wake_core_ramp_time = float(d["wake_core_ramp_time"])
+        self.loads = None if solves == 0 else UVLMLoads(
+            panel_force=lat._force, panel_dp=lat._dp, panel_point=lat._apply, panel_couple=lat._couple,
+            section_force=lat._sec_f, section_moment=lat._sec_m, strip_force=lat._strip_f, total_force=lat._tot_f,
+            total_moment=lat._tot_m, gamma=st.gamma, flags=lat.flags)  # fmt: skip
+
+
+def short_value(v) -> str:
+    r = repr(np.asarray(v).tolist())
+    return r if len(r) <= 40 else r[:37] + "..."

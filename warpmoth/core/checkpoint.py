@@ -12,7 +12,13 @@ such a chunk never reaches numpy or Warp unchecked: given the run's :class:`Chun
 :meth:`RunCheckpoint.load` refuses, naming the chunk and the array, an index entry that is not a chunk file of this
 folder, a file that is not a numeric npz (no object arrays), a missing or unknown array, a shape, dtype or record count
 other than this run writes, and a ``step`` / ``next_record`` that does not continue the previous chunk within the
-run."""
+run.
+
+Under ``aerodynamics.model = "uvlm"`` every chunk also holds the vortex lattice's state after it
+(:meth:`~warpmoth.core.aero_coupling.AeroCoupling.state_dict`, arrays ``uvlm:<entry>``, among them ``uvlm:version``):
+its entries are fixed arrays of the layout (``run_layout(..., lattice=...)``), so a chunk without them (written before
+uvlm runs could resume) or with another shape or dtype is refused by name, and the coupling checks the version and
+the bookkeeping of the last chunk's when it loads them (``AeroCoupling.load_state_dict``)."""
 
 from __future__ import annotations
 
@@ -36,6 +42,7 @@ FORMAT = "warpmoth-checkpoint-1"
 CHUNK_NAME = re.compile(r"chunk_[0-9]{6}\.npz")
 SHA256 = re.compile(r"[0-9a-f]{64}")
 NUMERIC_KINDS = "biuf"  # bool, signed and unsigned integers, floats
+LATTICE = "uvlm:"  # the prefix of the vortex lattice's arrays in a chunk (uvlm runs)
 
 
 @dataclass
@@ -51,11 +58,13 @@ class ChunkLayout:
     snapshots: set[int]
 
 
-def run_layout(record_lists, record_steps, snapshots, state: dict, sums: dict, sizes: dict[str, int]) -> ChunkLayout:
+def run_layout(record_lists, record_steps, snapshots, state: dict, sums: dict, sizes: dict[str, int],
+               lattice: dict | None = None) -> ChunkLayout:  # fmt: skip
     """The layout of a run's chunks: ``record_lists`` the names the recorder keeps (``Recorder.lists``), their
     per-record shapes from their dimensions (:data:`warpmoth.core.quantities.QUANTITIES`) with ``sizes`` (instance,
     node_instance, node, mode) and the component sizes (:data:`~warpmoth.core.quantities.COMPONENTS`); ``state`` and
-    ``sums`` the host arrays of this run's state and metric sums (the shapes and dtypes a chunk must have)."""
+    ``sums`` the host arrays of this run's state and metric sums (the shapes and dtypes a chunk must have);
+    ``lattice`` (uvlm runs) this run's AeroCoupling.state_dict (the ``uvlm:`` arrays every chunk must have)."""
     known = {**{k: len(v) for k, v in COMPONENTS.items()}, **sizes}
     records = {}
     for name in record_lists:
@@ -64,6 +73,7 @@ def run_layout(record_lists, record_steps, snapshots, state: dict, sums: dict, s
         records[f"rec:{name}"] = (tuple(known.get(d) for d in entry), per)
     fixed = {f"state:{k}": (v.shape, v.dtype) for k, v in state.items()}
     fixed.update({f"sums:{k}": (v.shape, v.dtype) for k, v in sums.items()})
+    fixed.update({f"{LATTICE}{k}": (v.shape, v.dtype) for k, v in (lattice or {}).items()})
     return ChunkLayout(fixed, records, [int(x) for x in record_steps], {int(x) for x in snapshots})
 
 
@@ -97,6 +107,10 @@ def check_chunks(where: str, files: list[str], chunks: list[dict[str, np.ndarray
             if v.dtype.kind not in NUMERIC_KINDS:
                 refuse(f"'{name}' has dtype {v.dtype} (not a numeric type)")
         missing = sorted(k for k in set(layout.fixed) | {"step", "next_record"} if k not in arrays)
+        lattice = [k for k in layout.fixed if k.startswith(LATTICE)]
+        if lattice and all(k in missing for k in lattice):
+            refuse("holds no vortex-lattice state (no 'uvlm:' arrays, which aerodynamics.model = 'uvlm' needs to "
+                   "resume: a checkpoint written before uvlm runs could resume)")  # fmt: skip
         if missing:
             refuse(f"lacks the array(s) {missing}")
         for name, (shape, dtype) in layout.fixed.items():
@@ -107,8 +121,8 @@ def check_chunks(where: str, files: list[str], chunks: list[dict[str, np.ndarray
                 refuse(f"'{name}' has dtype {v.dtype}, this run's is {np.dtype(dtype)}")
         nxt = _scalar_int(arrays, "next_record", refuse)
         if not done < nxt <= T:
-            refuse(f"'next_record' = {nxt}: must be in [{done + 1}, {T}] (after the previous chunk's {done}, within the "
-                   f"run's {T} records)")  # fmt: skip
+            refuse(f"'next_record' = {nxt}: must be in [{done + 1}, {T}] (after the previous chunk's {done}, within "
+                   f"the run's {T} records)")  # fmt: skip
         step = _scalar_int(arrays, "step", refuse)
         if step != layout.record_steps[nxt - 1]:
             refuse(f"'step' = {step}: record {nxt - 1} is at step {layout.record_steps[nxt - 1]}")

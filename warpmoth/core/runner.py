@@ -21,8 +21,9 @@ import numpy as np
 import warp as wp
 
 from warpmoth.core import resources
-from warpmoth.core.checkpoint import RunCheckpoint, run_layout
+from warpmoth.core.checkpoint import LATTICE, RunCheckpoint, run_layout
 from warpmoth.core.control import check_state
+from warpmoth.core.errors import CheckpointError
 from warpmoth.core.metrics import metrics_from_sums
 from warpmoth.core.recorder import Recorder
 from warpmoth.core.result import period_weights_from_steps
@@ -220,13 +221,26 @@ def flag_nonfinite_metrics(status: np.ndarray, sums: np.ndarray, nsteps: int) ->
 
 # ---------------------------------------------------------------------------------------------------- loops
 def resume(ck: RunCheckpoint, rec: Recorder, state: State, acc: MetricAccumulator) -> tuple[int, int]:
-    """Load every chunk of a checkpoint: its records into ``rec``, the state and the sums after it; returns (step,
-    next record index) where the run goes on."""
+    """Load every chunk of a checkpoint: its records into ``rec``, the state and the sums after it, and under
+    aerodynamics.model = "uvlm" the vortex lattice's state after the last chunk (AeroCoupling.load_state_dict, checked
+    before anything is loaded); returns (step, next record index) where the run goes on."""
     step = start_ri = 0
-    model = acc.sim.model  # what this run's chunks must hold: a re-forged chunk is refused, not loaded
+    sim = acc.sim
+    model = sim.model  # what this run's chunks must hold: a re-forged chunk is refused, not loaded
     sizes = {"instance": model.batch, "node_instance": len(rec.record_nodes or ()), "node": model.nodes}
-    layout = run_layout(rec.lists, rec.record_steps, rec.snapshots, state.numpy(), acc.numpy(), sizes)
-    for chunk in ck.load(layout):
+    lattice = sim.aero.state_dict() if sim.aero is not None else None
+    layout = run_layout(rec.lists, rec.record_steps, rec.snapshots, state.numpy(), acc.numpy(), sizes, lattice)
+    chunks = ck.load(layout)
+    if lattice is not None and chunks:  # the lattice at the last chunk's time (the step the run goes on from)
+        last, n = chunks[-1], len(LATTICE)
+        where = f"checkpoint '{ck.path}': chunk {ck.chunks[-1]['file']}"
+        t, aero_t = float(np.max(last["state:t"])), float(last[f"{LATTICE}time"])
+        if not abs(aero_t - t) <= 1e-2 * float(last[f"{LATTICE}dt"]):
+            raise CheckpointError(f"{where}: the vortex lattice is at t = {aero_t!r} s, the thorax state at t = {t!r} "
+                                  "s: not what this run writes (re-forged or damaged): remove it (CLI: --restart)",
+                                  corrupt=True)  # fmt: skip
+        sim.aero.load_state_dict({k[n:]: v for k, v in last.items() if k.startswith(LATTICE)}, where)
+    for chunk in chunks:
         rec.extend({k[4:]: v for k, v in chunk.items() if k.startswith("rec:")})
         for f in STATE_FIELDS:
             getattr(state, f).assign(chunk[f"state:{f}"])
@@ -290,11 +304,6 @@ def run(
         if restart:
             ck.remove()  # its own files only (a user's files in that folder stay)
         elif ck.exists():
-            if sim.aero is not None:
-                raise SceneError(
-                    f"checkpoint '{checkpoint}': resuming a run with aerodynamics.model = 'uvlm' is not supported yet "
-                    "(the vortex wake is not checkpointed): restart it (restart=True, the CLI's --restart)"
-                )
             step, start_ri = resume(ck, rec, a, acc)
             sim.resumed_from_step = step
     since = rec.lengths()
@@ -321,6 +330,7 @@ def run(
                     "step": np.array(step),
                     "next_record": np.array(ri + 1),
                     **{f"sums:{f}": v for f, v in acc.numpy().items()},
+                    **({f"{LATTICE}{k}": v for k, v in sim.aero.state_dict().items()} if sim.aero is not None else {}),
                 }
             )
             since = rec.lengths()
