@@ -266,8 +266,9 @@ class Simulator:
         check_gradient_request(metric, params, periods)  # before the engine is built (compiles, allocates)
         if self.aero is not None:
             raise GradientError(
-                "gradients with aerodynamics.model = 'uvlm': not supported yet (the vortex lattice has no adjoint): "
-                "use aerodynamics.model = 'quasi_steady' or finite differences of runs"
+                "gradients with aerodynamics.model = 'uvlm': the vortex lattice has no adjoint: use batched finite "
+                "differences (warpmoth.analysis.fd_gradients.FiniteDifferenceGradients, what `warpmoth optimize` "
+                "uses under uvlm) or aerodynamics.model = 'quasi_steady'"
             )
         if getattr(self, "_gradient_engine", None) is None or self._gradient_engine.model is not self.model:
             self._gradient_engine = GradientEngine(self)
