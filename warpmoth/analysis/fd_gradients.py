@@ -4,7 +4,9 @@ lattice has no adjoint, warpmoth/core/aero_coupling.py), or on request (``gradie
 
 Batch.  For B designs x_b in a box [lo, hi] of d scene keys, ONE :class:`~warpmoth.core.simulator.Simulator` of
 batch B (2d + 1) runs ``run_metrics`` (the forward build, captured graphs where the model allows): instance s B + b
-is design b (s = 0) or its two perturbed copies of key j (s = 2j + 1, 2j + 2), every other key at the design's value.
+is design b (s = 0) or its two perturbed copies of key j (s = 2j + 1, 2j + 2), every other key at the design's value
+(``warpmoth optimize`` with ``workers``: contiguous slices of it on worker processes, optimize_pool.py, the same
+bits).
 
 Step.  h_j = ``rel_step`` (hi_j - lo_j): a fixed fraction of the box width, i.e. the step ``rel_step`` in the
 optimiser's unit box (optimize_spec.OptimizeSpec.from_unit); ``rel_step`` in (0, 0.1], default 1e-3.
@@ -86,10 +88,39 @@ def lagrange_weights(x0, x1, x2):
     return -(w1 + w2), w1, w2
 
 
+class InstanceRunner:
+    """``run_metrics`` of a fixed number of instances in one :class:`~warpmoth.core.simulator.Simulator`: the
+    B (2d + 1) batch in-process, or one worker's contiguous slice of it (warpmoth/analysis/optimize_pool.py: every
+    instance's metrics depend on its own parameters only, so a slice gives the same bits).  Under uvlm
+    :meth:`set_params` makes a new Simulator (~10 ms): ``Simulator.set_params`` keeps the vortex cores the lattice
+    sized at its first step, from the first designs' geometry (AeroCoupling.reset does not clear
+    VortexLattice._core_set), so the metrics of a design would depend on the designs evaluated before it (4e-6
+    relative, measured)."""
+
+    def __init__(self, scene: Scene, instances: int, device: str, params: dict | None):
+        from warpmoth.core.simulator import Simulator
+
+        self.scene, self.device = scene, device
+        self.sim = Simulator(scene, batch=instances, device=device, params=params)
+
+    def set_params(self, params: dict | None):
+        from warpmoth.core.simulator import Simulator
+
+        if self.sim.aero is not None:
+            self.sim = Simulator(self.scene, batch=self.sim.model.batch, device=self.device, params=params)
+        else:
+            self.sim.set_params(params)
+
+    def run_metrics(self, periods, record_every: int = 1) -> dict:
+        return self.sim.run_metrics(periods=periods, record_every=record_every)
+
+
 class FiniteDifferenceGradients:
     """Values and finite-difference gradients of the period-mean metrics of B designs (module doc), in the shape of
     :meth:`GradientEngine.gradients <warpmoth.core.gradients.GradientEngine.gradients>`: ``{metric:
-    MetricGradient}`` with ``.value`` [B] and ``[key]`` [B].
+    MetricGradient}`` with ``.value`` [B] and ``[key]`` [B].  ``runner``: what runs the B (2d + 1) instances,
+    ``runner(scene, instances, device, params)`` with ``set_params`` and ``run_metrics(periods, record_every)``
+    (default :class:`InstanceRunner`, in this process; ``warpmoth optimize``'s worker pool passes its own).
 
     >>> fd = FiniteDifferenceGradients(scene, {"kinematics.flap.amplitude_deg": (40.0, 80.0)}, batch=4)
     >>> fd.set_params({"kinematics.flap.amplitude_deg": [45.0, 50.0, 60.0, 80.0]})
@@ -97,9 +128,7 @@ class FiniteDifferenceGradients:
     """
 
     def __init__(self, scene: Scene, bounds: dict, batch: int, device: str = "cpu", rel_step: float = DEFAULT_REL_STEP,
-                 params: dict | None = None):  # fmt: skip
-        from warpmoth.core.simulator import Simulator
-
+                 params: dict | None = None, runner=None):  # fmt: skip
         if not isinstance(scene, Scene):
             raise SceneError(f"scene = {short_repr(scene)}: must be a Scene (warpmoth.load_scene)")
         if not (isinstance(batch, int) and not isinstance(batch, bool) and batch >= 1):
@@ -120,7 +149,13 @@ class FiniteDifferenceGradients:
         self.hi = np.array([float(bounds[k][1]) for k in self.keys])
         self.h = self.rel_step * (self.hi - self.lo)
         self.stride = 2 * len(self.keys) + 1
-        self.sim = Simulator(scene, batch=batch * self.stride, device=device, params=self._expand(params))
+        make = InstanceRunner if runner is None else runner
+        self.runner = make(scene, batch * self.stride, device, self._expand(params))
+
+    @property
+    def sim(self):
+        """The Simulator of the B (2d + 1) instances (in-process runner; a pool's runner has one per worker)."""
+        return self.runner.sim
 
     # ------------------------------------------------------------------ points
     def _design_points(self, params) -> np.ndarray:
@@ -157,17 +192,9 @@ class FiniteDifferenceGradients:
         return out
 
     def set_params(self, params: dict | None):
-        """New designs ({key: [B]}, validated by the Model) for the next :meth:`gradients`.  Under uvlm a new
-        Simulator (~10 ms): ``Simulator.set_params`` keeps the vortex cores the lattice sized at its first step, from
-        the first designs' geometry (AeroCoupling.reset does not clear VortexLattice._core_set), so the metrics of a
-        design would depend on the designs evaluated before it (4e-6 relative, measured)."""
-        from warpmoth.core.simulator import Simulator
-
-        expanded = self._expand(params)
-        if self.sim.aero is not None:
-            self.sim = Simulator(self.scene, batch=self.sim.model.batch, device=self.device, params=expanded)
-        else:
-            self.sim.set_params(expanded)
+        """New designs ({key: [B]}, validated by the Model) for the next :meth:`gradients` (under uvlm a new
+        Simulator: :class:`InstanceRunner`)."""
+        self.runner.set_params(self._expand(params))
 
     # ------------------------------------------------------------------ gradients
     def gradients(self, metric, params, periods, record_every: int = 1):
@@ -179,7 +206,7 @@ class FiniteDifferenceGradients:
             raise SceneError(f"params: {', '.join(bad)}: not a key of this finite-difference batch (keys: "
                              f"{', '.join(self.keys)})")  # fmt: skip
         t0 = _time.perf_counter()
-        r = self.sim.run_metrics(periods=periods, record_every=record_every)
+        r = self.runner.run_metrics(periods, record_every)
         wall = _time.perf_counter() - t0
         B = self.batch
         ok = np.asarray(r["status"]).reshape(self.stride, B) == 0

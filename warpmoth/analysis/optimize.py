@@ -33,7 +33,9 @@ instances, :class:`~warpmoth.analysis.fd_gradients.FiniteDifferenceGradients`); 
 variables are scaled to [0, 1] by their bounds, the objective and the constraints by their magnitude at the first
 point.  Outputs: ``OUT/optimize.json`` (spec, best design, its metrics before/after, simulations used, per-start
 results), ``OUT/best.toml`` (the best feasible design as a scene that ``warpmoth run`` accepts), ``OUT/iterates.npz``
-(every batched evaluation: points, metrics, gradients, start index), ``OUT/convergence.png``.
+(every batched evaluation: points, metrics, gradients, start index), ``OUT/convergence.png``.  ``workers = K`` (a spec
+key, or run_optimize's argument): each evaluation split over K CPU worker processes, bitwise the same results
+(:mod:`warpmoth.analysis.optimize_pool`; by default one per core where the run is large enough).
 
 Progress is kept: after every batched evaluation ``iterates.npz``, ``optimize.json`` (``status = "running"``, the
 evaluations so far, the best feasible design so far) and ``best.toml`` (that design) are rewritten atomically.  The
@@ -161,19 +163,20 @@ class _BatchOracle:
                 self.cond.notify_all()
 
 
-def run_optimize(spec: OptimizeSpec, out, progress=True, force: bool = False, log=None) -> dict:
+def run_optimize(spec: OptimizeSpec, out, progress=True, force: bool = False, log=None, workers=None) -> dict:
     """Run the spec (module doc); returns the summary document written to OUT/optimize.json.  Resumes an unfinished
     run of the same spec in ``out``; ``force`` replaces a finished one (or another spec's).  Ctrl-C raises
-    :class:`OptimizeInterrupted` naming the evaluations kept.  ``log``: one-line notes (default: none)."""
+    :class:`OptimizeInterrupted` naming the evaluations kept.  ``log``: one-line notes (default: none).  ``workers``:
+    worker processes (default: the spec's ``workers``; automatic when that is unset, optimize_pool.default_workers)."""
     from scipy.optimize import minimize
     from scipy.stats import qmc
 
-    from warpmoth.analysis.fd_gradients import FiniteDifferenceGradients
+    from warpmoth.analysis.optimize_pool import check_workers, make_engine
     from warpmoth.core.fileio import make_output_folder
-    from warpmoth.core.gradients import GradientEngine
-    from warpmoth.core.simulator import Simulator
 
     spec.validate()  # an OptimizeSpec made or changed in code: refused before the folder or a simulator
+    check_workers(workers, spec.device)
+    workers = spec.workers if workers is None else workers
     log_note = log
     outdir = make_output_folder(Path(out), "--out")
     replay = _stored_run(outdir, spec, force)
@@ -188,15 +191,15 @@ def run_optimize(spec: OptimizeSpec, out, progress=True, force: bool = False, lo
     metrics = [objective] + [c["metric"] for c in spec.constraints if c["metric"] != objective]
     params_of = spec.from_unit
 
-    fd = spec.gradient_method(scene) == "finite_difference"  # uvlm, or asked for: one batch of B (2d + 1) instances
-    eng = (FiniteDifferenceGradients(scene, dict(zip(keys, zip(lo, hi))), B, spec.device, spec.fd_rel_step(),
-           params_of(u0)[0]) if fd else GradientEngine(Simulator(scene, batch=B, device=spec.device,
-           params=params_of(u0)[0])))  # fmt: skip
+    # adjoint or finite differences (uvlm, or asked for: one batch of B (2d + 1) instances), here or on a pool
+    eng = make_engine(spec, scene, params_of(u0)[0], metrics, workers, f"; {outdir} keeps the evaluations so far")
     log = {"U": [], "X": [], "values": {m: [] for m in metrics}, "grads": {m: [] for m in metrics}, "active": []}
     if replay is not None and (set(replay["values"]) != set(metrics) or replay["U"].shape[1:] != (B, d)):
         replay = None
     if replay is not None and log_note is not None:
         log_note(f"resuming from {len(replay['U'])} stored batched evaluations in {outdir}")
+    if eng.workers > 1 and log_note is not None:
+        log_note(f"each batched evaluation on {eng.workers} worker processes (workers = 1: in this process)")
     scale = {}
     n_eval = [0]
     running = [math.inf]
@@ -296,7 +299,10 @@ def run_optimize(spec: OptimizeSpec, out, progress=True, force: bool = False, lo
     try:
         for t in threads:
             t.start()
-        oracle.serve()
+        try:
+            oracle.serve()
+        finally:
+            eng.close()  # the workers end (also after an error or Ctrl-C), before _finish's forward runs
         for t in threads:
             t.join()
         if bar is not None:
@@ -405,10 +411,7 @@ def _finish(spec, outdir, scene, keys, lo, hi, u0, metrics, log, results, n_eval
         )
     doc = {
         "objective": {"metric": objective, "sense": spec.objective.get("sense", "minimize")},
-        "constraints": spec.constraints,
-        "variables": spec.variables,
-        "method": spec.method,
-        "starts": B,
+        "constraints": spec.constraints, "variables": spec.variables, "method": spec.method, "starts": B,
         "batched_evaluations": int(n_evals),
         "design_simulations": int(n_evals * B),  # runs of one design with its gradient
         "gradient": spec.gradient_method(scene),  # finite_difference: a design's run is 2 d + 1 forward instances
@@ -421,11 +424,9 @@ def _finish(spec, outdir, scene, keys, lo, hi, u0, metrics, log, results, n_eval
             "metrics_after": {m: float(after[m][0]) for m in GRADIENT_METRICS},
         },
         "per_start": per_start,
-        "scene": "best.toml",
-        "status": "finished",
-        "spec": spec_fingerprint(spec),
+        "scene": "best.toml", "status": "finished", "spec": spec_fingerprint(spec),
         "evaluation_budget": spec.max_evaluations or 3 * spec.max_iter,
-    }
+    }  # fmt: skip
     _save_iterates(outdir, keys, metrics, log, feas)
     _plot(outdir / "convergence.png", V[objective], feas, A, objective)
     atomic_write_text(outdir / "optimize.json", dumps_strict(doc, indent=2) + "\n")  # last: marks it finished
@@ -448,9 +449,8 @@ def _plot(path, f, feas, active, metric):
         ax.plot(e, f[e, i], "-", lw=0.8, color=plt.cm.viridis(i / max(B - 1, 1)))
         ef = e[feas[e, i]]
         ax.plot(ef, f[ef, i], "o", ms=2.5, color=plt.cm.viridis(i / max(B - 1, 1)))
-    ax.set_xlabel("batched evaluation (all starts at once)")
-    ax.set_ylabel(metric)
-    ax.set_title("convergence of every start (dots: feasible)")
+    ax.set(xlabel="batched evaluation (all starts at once)", ylabel=metric, title="convergence of every start (dots: "
+           "feasible)")  # fmt: skip
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=120)

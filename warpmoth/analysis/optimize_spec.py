@@ -10,7 +10,14 @@ second order within a step of a bound).  Default ``"adjoint"``; under ``aerodyna
 ``"finite_difference"`` is the default and the only one allowed, and ``kinematics.flap.frequency`` cannot be a
 variable (the batch shares one time step).  ``fd_step`` (default 1e-3, in (0, 0.1]) only with finite differences.
 A spec whose gradient resolves to ``"adjoint"`` has the fingerprint it had before the field existed (its stored runs
-resume)."""
+resume).
+
+``workers`` (optional, an integer >= 1): worker processes that share each batched evaluation on the CPU
+(:mod:`warpmoth.analysis.optimize_pool`: the adjoint's metrics and starts, or the finite differences' instances,
+split over them; the results are bitwise those of one process).  Left out: one per core the process may use
+(``os.sched_getaffinity``) when the device is the CPU and the run is large enough to repay the workers' start
+(optimize_pool.POOL_MIN_WORK), else 1; more than 1 is refused on a GPU.  Like ``device`` it is not part of the
+fingerprint: a run resumes with any ``workers``."""
 
 from __future__ import annotations
 
@@ -61,6 +68,7 @@ class OptimizeSpec:
     constraints: list = field(default_factory=list)
     gradient: str | None = None  # "adjoint" | "finite_difference"; None: adjoint, finite_difference under uvlm
     fd_step: float | None = None  # finite_difference: step / box width; None: DEFAULT_REL_STEP (1e-3)
+    workers: int | None = None  # CPU worker processes per evaluation (optimize_pool); None: automatic
     base_dir: str = "."
 
     @classmethod
@@ -109,6 +117,9 @@ class OptimizeSpec:
         positive("tol", self.tol, "the optimiser's tolerance")
         if not isinstance(self.device, str):
             raise OptimizeSpecError(f"device = {self.device!r}: a device name (cpu, cuda, cuda:N)")
+        from warpmoth.analysis.optimize_pool import check_workers
+
+        check_workers(self.workers, self.device)
         for name in ("set", "objective", "variables"):
             if not isinstance(getattr(self, name), dict):
                 raise OptimizeSpecError(f"{name} = {getattr(self, name)!r}: must be a table")
@@ -261,13 +272,14 @@ class OptimizeSpec:
 
 
 def spec_fingerprint(spec: OptimizeSpec) -> dict:
-    """What makes two optimisations the same for a resume: every spec field but the device and the spec's folder; the
-    gradient as resolved (:meth:`OptimizeSpec.gradient_method`), and with its step only for finite differences, so an
-    adjoint spec's fingerprint is the one it had before the ``gradient`` field (its stored runs resume)."""
+    """What makes two optimisations the same for a resume: every spec field but the device, the workers and the spec's
+    folder; the gradient as resolved (:meth:`OptimizeSpec.gradient_method`), and with its step only for finite
+    differences, so an adjoint spec's fingerprint is the one it had before the ``gradient`` field (its stored runs
+    resume)."""
     from dataclasses import asdict
 
     d = asdict(spec)
-    for k in ("base_dir", "device", "gradient", "fd_step"):
+    for k in ("base_dir", "device", "workers", "gradient", "fd_step"):
         d.pop(k, None)
     if spec.gradient_method() == "finite_difference":
         d["gradient"] = "finite_difference"

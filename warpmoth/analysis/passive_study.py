@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
+from warpmoth.analysis.strain import angle_field, first_harmonic
 from warpmoth.core.scene import load_scene
 from warpmoth.core.simulator import Simulator
-from warpmoth.analysis.strain import angle_field, first_harmonic
 
 HELIUM_DENSITY_FRACTION = 0.15  # helium at 85 % lower density than air (Combes & Daniel 2003c)
 

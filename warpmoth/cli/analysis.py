@@ -130,8 +130,11 @@ def stability_words(modes: list[dict], tol: float = 1e-6) -> str:
     show_default=True,
     help="also the gradient-free CMA-ES baseline with at most this many design simulations (needs cma)",
 )
+@click.option("--workers", default=None, type=int,
+              help="CPU worker processes for each batched evaluation (default: the spec's, else one per core when "
+                   "the run is large enough to gain; results are bitwise the same)")  # fmt: skip
 @force_option("optimisation (optimize.json), or an unfinished one of another spec,")
-def optimize(spec_path, out, device, grid, cma_sims, force):
+def optimize(spec_path, out, device, grid, cma_sims, force, workers):
     """Maximise or minimise a period-mean metric under bounds and metric constraints from many starts at once
     (one batch), with scipy SLSQP / trust-constr on the batched gradients (warpmoth/optimize.py).  Writes
     OUT/optimize.json, OUT/best.toml (a scene `warpmoth run` accepts), OUT/iterates.npz, OUT/convergence.png.
@@ -153,7 +156,8 @@ def optimize(spec_path, out, device, grid, cma_sims, force):
     init_warp_quietly(spec.device)
     check_device(spec.device)
     try:
-        doc = run_optimize(spec, out, progress=True, force=force, log=lambda m: click.echo(m, err=True))
+        doc = run_optimize(spec, out, progress=True, force=force, log=lambda m: click.echo(m, err=True),
+                           workers=workers)
     except OptimizeInterrupted as e:
         raise Interrupted(str(e)) from None
     b = doc["best"]

@@ -15,9 +15,7 @@ This module imports neither warp nor a simulating module: the commands import th
 
 from __future__ import annotations
 
-import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -26,10 +24,10 @@ import click
 from warpmoth import __version__
 from warpmoth.core.errors import SceneError, WarpmothError
 from warpmoth.core.scene import load_scene, parse_override
+from warpmoth.core.warp_init import CUDA_DRIVER_WARNING, init_warp_quietly  # noqa: F401  (used by the commands)
 
 EXIT_OK, EXIT_DAMAGE, EXIT_ERROR, EXIT_DIVERGED, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 FIELD_CHOICES = ["torsion", "bending_n", "bending_a", "aero_normal"]  # warpmoth.viz.animate.FIELDS (not imported)
-CUDA_DRIVER_WARNING = "Could not find or load the NVIDIA CUDA driver"
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -95,43 +93,6 @@ def vary_batch(varies: tuple[str, ...], batch: int | None, what: str = "--batch"
                 raise SceneError(f"--vary {v!r} over one instance would run only LO: give {what} N, or "
                                  "KEY=LO:HI:COUNT")  # fmt: skip
     return tuple(out), batch
-
-
-def init_warp_quietly(device) -> None:
-    """Initialise Warp for a CPU command without its native 'Could not find or load the NVIDIA CUDA driver' line.
-
-    Warp (1.20) prints it from C (``init_cuda_driver`` in native/cuda_util.cpp, fprintf to stderr) during
-    ``wp.init()``, with no configuration setting to turn it off; so for a CPU device the process's stderr (fd 2) is
-    sent to a temporary file during ``wp.init()`` and everything else Warp printed there is passed on.  A CUDA
-    device keeps the line (it says why the device is missing)."""
-    if not str(device or "cpu").startswith("cpu"):
-        return
-    import warp as wp
-
-    import warpmoth.core.simulator  # noqa: F401  (its Warp log level: no banner, no per-module load lines)
-
-    try:
-        from warp._src import context as _ctx
-
-        if getattr(_ctx, "runtime", None) is not None:
-            return
-    except ImportError:  # pragma: no cover - another warp layout: initialise plainly
-        wp.init()
-        return
-    sys.stderr.flush()
-    saved = os.dup(2)
-    with tempfile.TemporaryFile() as tmp:
-        os.dup2(tmp.fileno(), 2)
-        try:
-            wp.init()
-        finally:
-            os.dup2(saved, 2)
-            os.close(saved)
-        tmp.seek(0)
-        text = tmp.read().decode("utf-8", errors="replace")
-    rest = "".join(ln for ln in text.splitlines(keepends=True) if CUDA_DRIVER_WARNING not in ln)
-    if rest:
-        sys.stderr.write(rest)
 
 
 def fresh_default_out(out):

@@ -12,7 +12,6 @@ asked, the backward sweep (20) for the internal wrench Lambda.
 from __future__ import annotations
 
 import math
-import os
 from typing import Any, Callable
 
 import numpy as np
@@ -31,6 +30,7 @@ from warpmoth.core.runner import RunInterrupted  # noqa: F401  (re-exported)
 from warpmoth.core.scene import Scene, SceneError, load_scene
 from warpmoth.core.stability import MAX_STEPS  # noqa: F401  (re-exported)
 from warpmoth.core.state import Observation, ObservationBuffers, State, allocate, modal_shape  # noqa: F401
+from warpmoth.core.warp_init import quiet_warp_logs
 from warpmoth.kernels import backward_sweep, forward_sweep, scalar_types, thorax_dynamics
 from warpmoth.kernels.data import AeroModel, Mode, device_types
 from warpmoth.kernels.generalized_dynamics import generalized_dynamics
@@ -39,8 +39,7 @@ from warpmoth.kernels.spatial import load_kernels, path_parts
 
 _initialised = False
 
-if not os.environ.get("WARPMOTH_VERBOSE"):
-    wp.config.log_level = wp.LOG_WARNING  # no per-module load lines; WARPMOTH_VERBOSE=1 shows them
+quiet_warp_logs(wp)
 
 
 def _init_warp():
