@@ -1,6 +1,7 @@
-"""The analyses accept aerodynamics.model = "uvlm" (issue 22, "done when"): tethered trim, design scans (imposed and
-passive wings) and the hover period map, each checked against plain Simulator runs of the same designs (the
-lattice's own checks: tests/kernels/test_uvlm.py, tests/core/test_uvlm_*.py)."""
+"""The analyses accept aerodynamics.model = "uvlm" (issue 22, "done when"): tethered trim and design scans (imposed
+and passive wings) checked against plain Simulator runs of the same designs, and the hover analysis's Floquet
+linearisation against the free moth's symmetries (the lattice's own checks: tests/kernels/test_uvlm.py,
+tests/core/test_uvlm_*.py; optimise: tests/analysis/test_optimize_fd.py)."""
 
 import sys
 from pathlib import Path
@@ -68,3 +69,29 @@ def test_scan_under_uvlm_equals_individual_runs_imposed_and_passive(tmp_path):
         np.testing.assert_allclose(float(pds["mean_lift_N"][i]), m["mean_lift_N"][0], rtol=1e-12, atol=1e-15)
         lifts.append(m["mean_lift_N"][0])
     assert abs(lifts[0] - lifts[1]) > 1e-6 * abs(lifts[0])  # the stiffness matters
+
+
+def test_floquet_linearisation_under_uvlm_has_the_symmetry_multipliers():
+    """The hover analysis's period map under the lattice (floquet.PeriodMap: a lead-in develops the wake from x, then
+    one period; 25 instances in one lattice batch): the free moth's dynamics do not depend on where it is or which way
+    it heads, so dPhi/d(position) is the identity and four multipliers are exactly 1 (three translations and the yaw
+    about gravity): measured 1 +- 2e-6 at a 1e-6 central-difference step (the noise of differencing a map computed
+    in float64 over ~1e5 operations), asserted within 1e-5; the other eight are not 1 (the moth's own modes:
+    measured 1.81, 1.29 (pair), 0.78 (pair), 0.60 (pair), 0.014).  The map is deterministic: run twice from the same
+    state (the lattice restarted from rest each time) it gives bitwise the same state."""
+    from warpmoth.analysis.floquet import PeriodMap, linearise, state_of_scene
+
+    sc = warpmoth.load_scene("hawkmoth", {**TINY_UVLM, "thorax.mode": "free"})
+    sim = warpmoth.Simulator(sc, batch=25)
+    x = {k: np.asarray(v)[0] for k, v in state_of_scene(sim).items()}
+    fl = linearise(sim, x)
+    np.testing.assert_allclose(fl.A[:, :3], np.eye(12)[:, :3], rtol=0, atol=1e-6)
+    mods = np.sort(np.abs(fl.multipliers))
+    near_one = np.abs(mods - 1) < 1e-5
+    assert near_one.sum() == 4, mods
+    assert np.all(np.abs(mods[~near_one] - 1) > 0.05), mods
+    pm = PeriodMap(sim)
+    xb = {k: np.repeat(v[None], 25, axis=0) for k, v in x.items()}
+    a, b = pm(xb), pm(xb)
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
