@@ -53,8 +53,12 @@ def main():
     rows = {}
     for k in ref.files:
         a, b = ref[k], got[k]
-        scale = max(float(np.abs(a).max()), 1e-300)
-        rows[k] = float(np.abs(a - b).max() / scale) if a.shape == b.shape else f"shape {a.shape} vs {b.shape}"
+        if a.shape != b.shape:
+            rows[k] = f"shape {a.shape} vs {b.shape}"
+        elif np.abs(a).max() < 1e-12:  # e.g. the free thorax's tether wrench: round-off on both sides
+            rows[k] = f"round-off (max |ref| {np.abs(a).max():.1e}, max |cuda| {np.abs(b).max():.1e})"
+        else:
+            rows[k] = float(np.abs(a - b).max() / np.abs(a).max())
     print(json.dumps(rows, indent=1))
 
 
