@@ -104,12 +104,7 @@ class InstanceRunner:
         self.sim = Simulator(scene, batch=instances, device=device, params=params)
 
     def set_params(self, params: dict | None):
-        from warpmoth.core.simulator import Simulator
-
-        if self.sim.aero is not None:
-            self.sim = Simulator(self.scene, batch=self.sim.model.batch, device=self.device, params=params)
-        else:
-            self.sim.set_params(params)
+        self.sim.set_params(params)  # under uvlm the lattice restarts from rest with cores sized for the new designs
 
     def run_metrics(self, periods, record_every: int = 1) -> dict:
         return self.sim.run_metrics(periods=periods, record_every=record_every)
@@ -192,8 +187,7 @@ class FiniteDifferenceGradients:
         return out
 
     def set_params(self, params: dict | None):
-        """New designs ({key: [B]}, validated by the Model) for the next :meth:`gradients` (under uvlm a new
-        Simulator: :class:`InstanceRunner`)."""
+        """New designs ({key: [B]}, validated by the Model) for the next :meth:`gradients`."""
         self.runner.set_params(self._expand(params))
 
     # ------------------------------------------------------------------ gradients
