@@ -15,6 +15,44 @@ def dense_solve_kernels(S, MOD, mat_index):
     layout function of kernels/uvlm.py (instance-major or interleaved)."""
     zero = S(0.0)
 
+    @wp.func
+    def partial_pivot(A: wp.array(dtype=S), rhs: wp.array2d(dtype=S), b: int, col: int, K: int, B: int,
+                      inter: int) -> int:
+        """Partial pivoting of column col of instance b: swap the row of the largest |A[r, col]|, r >= col, into row
+        col (columns >= col and rhs); 1 (and nothing swapped) when that pivot is zero or not finite, else 0."""
+        piv = col
+        amax = wp.abs(A[mat_index(b, col, col, K, B, inter)])
+        for r in range(col + 1, K):
+            a = wp.abs(A[mat_index(b, r, col, K, B, inter)])
+            if a > amax:
+                amax = a
+                piv = r
+        if not (amax > zero) or not wp.isfinite(amax):
+            return 1
+        if piv != col:
+            for cc in range(col, K):
+                i0 = mat_index(b, col, cc, K, B, inter)
+                i1 = mat_index(b, piv, cc, K, B, inter)
+                t = A[i0]
+                A[i0] = A[i1]
+                A[i1] = t
+            t = rhs[b, col]
+            rhs[b, col] = rhs[b, piv]
+            rhs[b, piv] = t
+        return 0
+
+    @wp.func
+    def eliminate_row(A: wp.array(dtype=S), rhs: wp.array2d(dtype=S), b: int, col: int, r: int, K: int, B: int,
+                      inter: int):
+        """Row r > col of instance b minus f = A[r, col] / A[col, col] times the pivot row (columns > col, rhs)."""
+        inv = S(1.0) / A[mat_index(b, col, col, K, B, inter)]
+        f = A[mat_index(b, r, col, K, B, inter)] * inv
+        if f != zero:
+            for cc in range(col + 1, K):
+                i1 = mat_index(b, r, cc, K, B, inter)
+                A[i1] = A[i1] - f * A[mat_index(b, col, cc, K, B, inter)]
+            rhs[b, r] = rhs[b, r] - f * rhs[b, col]
+
     @wp.kernel(module=MOD)
     def solve_dense(A: wp.array(dtype=S), rhs: wp.array2d(dtype=S), K: int, B: int, inter: int,
                     gamma: wp.array2d(dtype=S), flag: wp.array(dtype=int)):
@@ -24,34 +62,11 @@ def dense_solve_kernels(S, MOD, mat_index):
         b = wp.tid()
         bad = int(0)
         for col in range(K):
-            piv = col
-            amax = wp.abs(A[mat_index(b, col, col, K, B, inter)])
-            for r in range(col + 1, K):
-                a = wp.abs(A[mat_index(b, r, col, K, B, inter)])
-                if a > amax:
-                    amax = a
-                    piv = r
-            if not (amax > zero) or not wp.isfinite(amax):
-                bad = 1
+            bad = partial_pivot(A, rhs, b, col, K, B, inter)
+            if bad != 0:
                 break
-            if piv != col:
-                for cc in range(col, K):
-                    i0 = mat_index(b, col, cc, K, B, inter)
-                    i1 = mat_index(b, piv, cc, K, B, inter)
-                    t = A[i0]
-                    A[i0] = A[i1]
-                    A[i1] = t
-                t = rhs[b, col]
-                rhs[b, col] = rhs[b, piv]
-                rhs[b, piv] = t
-            inv = S(1.0) / A[mat_index(b, col, col, K, B, inter)]
             for r in range(col + 1, K):
-                f = A[mat_index(b, r, col, K, B, inter)] * inv
-                if f != zero:
-                    for cc in range(col + 1, K):
-                        i1 = mat_index(b, r, cc, K, B, inter)
-                        A[i1] = A[i1] - f * A[mat_index(b, col, cc, K, B, inter)]
-                    rhs[b, r] = rhs[b, r] - f * rhs[b, col]
+                eliminate_row(A, rhs, b, col, r, K, B, inter)
         if bad == 0:
             for q in range(K):
                 r = K - 1 - q
@@ -69,52 +84,27 @@ def dense_solve_kernels(S, MOD, mat_index):
 
     # --- the same elimination with parallelism inside an instance (the CUDA solve): one launch per pivot column,
     # threads over (row, instance); the host launches lu_pivot + lu_eliminate for col = 0..K-1, lu_back_substitute
-    # for col = K-1..0, then lu_finish (warpmoth/core/uvlm.py VortexLattice._solve_columns, graph-captured on CUDA).
-    # Same operations in the same order per entry as solve_dense (tests/kernels/test_uvlm.py compares them).
+    # for col = K-1..0, then lu_finish (warpmoth/core/uvlm.py VortexLattice._launch_columns, graph-captured on CUDA).
+    # The pivoting and the row update are solve_dense's own functions (tests/kernels/test_uvlm.py compares them).
     @wp.kernel(module=MOD)
     def lu_pivot(A: wp.array(dtype=S), rhs: wp.array2d(dtype=S), col: int, K: int, B: int, inter: int,
                  bad: wp.array(dtype=int)):
-        """Partial pivoting of column col of instance b: swap the row of the largest |A[r, col]|, r >= col, into
-        row col (columns >= col and rhs); a zero or non-finite pivot marks the instance bad."""
+        """partial_pivot of column col of instance b (one thread per instance); a failed pivot marks it bad."""
         b = wp.tid()
         if bad[b] != 0:
             return
-        piv = col
-        amax = wp.abs(A[mat_index(b, col, col, K, B, inter)])
-        for r in range(col + 1, K):
-            a = wp.abs(A[mat_index(b, r, col, K, B, inter)])
-            if a > amax:
-                amax = a
-                piv = r
-        if not (amax > zero) or not wp.isfinite(amax):
+        if partial_pivot(A, rhs, b, col, K, B, inter) != 0:
             bad[b] = 1
-            return
-        if piv != col:
-            for cc in range(col, K):
-                i0 = mat_index(b, col, cc, K, B, inter)
-                i1 = mat_index(b, piv, cc, K, B, inter)
-                t = A[i0]
-                A[i0] = A[i1]
-                A[i1] = t
-            t = rhs[b, col]
-            rhs[b, col] = rhs[b, piv]
-            rhs[b, piv] = t
 
     @wp.kernel(module=MOD)
     def lu_eliminate(A: wp.array(dtype=S), rhs: wp.array2d(dtype=S), col: int, K: int, B: int, inter: int,
                      bad: wp.array(dtype=int)):
-        """Row r > col of instance b minus f = A[r, col] / A[col, col] times the pivot row (thread (r, b): rows are
-        independent once the pivot row is fixed)."""
+        """eliminate_row for row r > col of instance b (thread (r, b): rows are independent once the pivot row is
+        fixed)."""
         r, b = wp.tid()
         if r <= col or bad[b] != 0:
             return
-        inv = S(1.0) / A[mat_index(b, col, col, K, B, inter)]
-        f = A[mat_index(b, r, col, K, B, inter)] * inv
-        if f != zero:
-            for cc in range(col + 1, K):
-                i1 = mat_index(b, r, cc, K, B, inter)
-                A[i1] = A[i1] - f * A[mat_index(b, col, cc, K, B, inter)]
-            rhs[b, r] = rhs[b, r] - f * rhs[b, col]
+        eliminate_row(A, rhs, b, col, r, K, B, inter)
 
     @wp.kernel(module=MOD)
     def lu_back_substitute(A: wp.array(dtype=S), rhs: wp.array2d(dtype=S), col: int, K: int, B: int, inter: int,
