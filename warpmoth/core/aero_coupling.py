@@ -287,8 +287,7 @@ class AeroCoupling:
         (no history), the lattice's Euler weights at the second, then its dGamma/dt weights (BDF2 by default)."""
         if not self.split or self.solves == 0:
             return 0.0, 0.0, 0.0
-        scheme = getattr(self.lattice, "time_derivative", "bdf2")
-        return dgamma_dt_weights(self.dt, self.dt if self.solves >= 2 else 0.0, scheme)
+        return dgamma_dt_weights(self.dt, self.dt if self.solves >= 2 else 0.0, self.lattice.time_derivative)
 
     def geometry(self) -> dict[str, np.ndarray]:
         """Host copies of the last solve's lattice vertices and velocities [B, 2, N, M + 1, 3] (world frame)."""
