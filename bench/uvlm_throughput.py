@@ -84,11 +84,19 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=5, help="timed full steps per repeat")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--out", default=None)
+    ap.add_argument("--fast-math", action="store_true",
+                    help="CUDA: compile the lattice module with fast math (approximate float32 division and sqrt)")
+    ap.add_argument("--synthetic-wake", action="store_true",
+                    help="fill the wake by writing L rows (trailing edge convected by the wind, decaying circulation) "
+                         "instead of stepping L times: the cost at a full wake without the fill's minutes")
     a = ap.parse_args(argv)
     wp.config.log_level = wp.LOG_WARNING
     wp.init()
     dev = a.device
     B, N, M, L = a.batch, a.sections, a.chordwise, a.wake_rows
+    if a.fast_math:  # a module option (kernels/uvlm.py uvlm_module sets only enable_backward): a build of its own
+        S_name = "float64" if a.precision == "float64" else "float32"
+        wp.get_module(f"warpmoth_uvlm_{S_name}").options["fast_math"] = True
     lat = VortexLattice(B, N, M, wings=2, wake_rows=L, free_wake=a.free_wake, precision=a.precision, device=dev,
                         solver=a.solver)
     K, Kw = lat.K, lat.Kw
@@ -101,11 +109,20 @@ def main(argv=None):
     ]  # on the device before timing: the timed steps copy no host arrays
     s0, s1 = lat.new_state(), lat.new_state()
     t0 = time.perf_counter()
-    for n in range(L + 1):  # fill the wake (and compile)
+    for n in range(2 if a.synthetic_wake else L + 1):  # fill the wake (and compile)
         X, V = frames[n % period]
         lat.step(s0, s1, X, V, wind=(0.5, 0.0, 0.0), rho=1.2, dt=dt)
         s0, s1 = s1, s0
-    n = L + 1
+    n = 2 if a.synthetic_wake else L + 1
+    if a.synthetic_wake:  # row r: the trailing edge r steps downstream at the wind speed; circulation decaying in r
+        te = lat._ring.numpy().astype(np.float64).reshape(B, 2, N, M + 1, 3)[:, :, :, M]
+        r = np.arange(L + 1)
+        wk = te[:, :, :, None, :] + (0.5 * dt * r)[None, None, None, :, None] * np.array([1.0, 0.0, 0.0])
+        g0 = s0.gamma.numpy().astype(np.float64).reshape(B, 2, N - 1, M)[..., M - 1]
+        gw = g0[..., None] * np.exp(-r[:L] / 40.0)
+        s0.wake_points.assign(wk.reshape(B, -1, 3).astype(lat.np_dtype))
+        s0.wake_gamma.assign(gw.reshape(B, -1).astype(lat.np_dtype))
+        s0.n_wake = L
     wp.synchronize_device(dev)
     fill_s = time.perf_counter() - t0
     assert s0.n_wake == L
@@ -114,6 +131,7 @@ def main(argv=None):
     res = {"device": wp.get_device(dev).name, "alias": dev, "host": platform.node(), "cpu": platform.processor(),
            "precision": a.precision, "B": B, "N": N, "M": M, "W": 2, "L": L, "K": K, "K_w": Kw,
            "free_wake": a.free_wake, "solver": lat.solver, "fill_s_incl_compile": fill_s,
+           "fast_math": a.fast_math, "synthetic_wake": a.synthetic_wake,
            "load_average_1min_at_start": os.getloadavg()[0], "cpu_count": os.cpu_count()}
 
     # raw Biot-Savart: 4 K segments (the bound rings of instance 0) against K * B points
@@ -186,6 +204,9 @@ def main(argv=None):
     res["segment_evals_per_step_and_instance"] = evals
     res["step_evals_per_s"] = B * evals / t
     res["load_average_1min_at_end"] = os.getloadavg()[0]
+    # a fingerprint of the last solve (instance 0) to compare builds (fast math, precision): |Gamma|, total force
+    res["gamma_norm_instance0"] = float(np.linalg.norm(state["s0"].gamma.numpy()[0].astype(np.float64)))
+    res["total_force_instance0"] = [float(x) for x in lat._tot_f.numpy()[0]]
     for key, v in res.items():
         print(f"{key:40s} {v:.4g}" if isinstance(v, float) else f"{key:40s} {v}")
     if a.out:

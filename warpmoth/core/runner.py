@@ -343,6 +343,66 @@ def run(
     return res
 
 
+class RecordPairGraphs:
+    """Captured graphs (CUDA graph on GPUs, Warp's CPU graph on the CPU) of two records of :func:`run_metrics` at a
+    time: from ``state``, d steps, the observation and ``acc.add(w1)``, d more steps, the observation and
+    ``acc.add(w2)``; back at ``state`` (ping-pong through the simulator's buffer).  One graph per (d, w1, w2, control
+    engaged): the weights are launch parameters baked into the graph (a uniform spacing has at most three pairs:
+    weight 0 before the mean window, trapezoid 1, 1 or Simpson 4, 2).  Kept by the simulator with its own state and
+    accumulator, so that repeated runs (scan batches after ``set_params``, finite-difference and optimisation
+    loops) replay the graphs captured by the first (a capture costs ~10-30 ms on a CPU)."""
+
+    MIN_REPLAYS = 8  # a key used fewer times in a run is launched plainly (its capture would cost more than it saves)
+
+    def __init__(self, sim):
+        self.sim = sim
+        self.acc = MetricAccumulator(sim)
+        self.state = sim.new_state()
+        if sim._pong is None:
+            sim._pong = sim.new_state()
+        self.graphs: dict = {}
+
+    def launches(self, d: int, w1: float, w2: float):
+        sim, x, y = self.sim, self.state, self.sim._pong
+        cur, other = x, y
+        for weight in (w1, w2):
+            for _ in range(d):
+                sim.step(cur, other)
+                cur, other = other, cur
+            sim.observe_on_device(cur, internal_wrench=True)
+            self.acc.add(cur, weight)
+        assert cur is x  # 2 d steps: back at the state
+
+    def key(self, d: int, w1: float, w2: float):
+        return d, w1, w2, self.sim.control.engaged
+
+    def launch(self, d: int, w1: float, w2: float, capture: bool):
+        key = self.key(d, w1, w2)
+        if key not in self.graphs and not capture:
+            self.launches(d, w1, w2)
+            return
+        if key not in self.graphs:
+            with wp.ScopedCapture(device=self.sim.device) as cap:
+                self.launches(d, w1, w2)
+            self.graphs[key] = cap.graph
+        wp.capture_launch(self.graphs[key])
+
+
+def record_pair_plan(rec_steps, w) -> list[tuple]:
+    """The records of :func:`run_metrics` as ("one", k) (advance to record k, observe it) and ("pair", k, d) (records
+    k and k + 1, both d steps after the one before)."""
+    plan, step, k = [], 0, 0
+    while k < len(rec_steps):
+        t = int(rec_steps[k])
+        if k >= 1 and k + 1 < len(rec_steps) and int(rec_steps[k + 1]) - t == t - step:
+            plan.append(("pair", k, t - step))
+            step, k = int(rec_steps[k + 1]), k + 2
+        else:
+            plan.append(("one", k))
+            step, k = t, k + 1
+    return plan
+
+
 def run_metrics(
     sim, periods: float, record_every: int = 1, use_graph: bool = True, progress: Callable | None = None
 ) -> dict[str, np.ndarray]:
@@ -351,18 +411,40 @@ def run_metrics(
     nsteps, rec_steps = record_steps(sim.model, periods, record_every)
     sim.check_step_size()  # before any step: RK4 and the passive modes
     w = period_weights_from_steps(rec_steps, sim.model.steps_per_period)
-    acc = MetricAccumulator(sim)
+    # two records of equal spacing d at a time as one captured graph (2 d steps, two observations and sums): the
+    # same launches as the plain loop, so the same bits, without a host launch per kernel (B = 1, small batches,
+    # the finite-difference batches).  The lattice is host-driven: no capture under uvlm.
+    pairs = None
+    if use_graph and sim.aero is None:
+        if sim._record_pairs is None:
+            sim._record_pairs = RecordPairGraphs(sim)
+        pairs = sim._record_pairs
+        acc, a = pairs.acc, pairs.state
+        acc.zero()
+    else:
+        acc, a = MetricAccumulator(sim), sim.new_state()
     if sim.aero is not None:  # aerodynamics.model = "uvlm": every run starts the vortex lattice from rest
         sim.aero.reset()
-    a = sim.new_state()
     a.assign(sim.initial_state())
     first = a.numpy()
+    plan = record_pair_plan(rec_steps, w) if pairs is not None else [("one", k) for k in range(len(rec_steps))]
+    uses: dict = {}
+    for p in plan:
+        if p[0] == "pair":
+            key = pairs.key(p[2], float(w[p[1]]), float(w[p[1] + 1]))
+            uses[key] = uses.get(key, 0) + 1
     step = 0
-    for k, target in enumerate(rec_steps):
-        sim.advance(a, target - step, use_graph=use_graph)
-        step = target
-        sim.observe_on_device(a, internal_wrench=True)
-        acc.add(a, w[k])
+    for p in plan:
+        k = p[1]
+        if p[0] == "pair":
+            d, w1, w2 = p[2], float(w[k]), float(w[k + 1])
+            pairs.launch(d, w1, w2, capture=uses[pairs.key(d, w1, w2)] >= pairs.MIN_REPLAYS)
+            step = int(rec_steps[k + 1])
+        else:
+            sim.advance(a, int(rec_steps[k]) - step, use_graph=use_graph)
+            step = int(rec_steps[k])
+            sim.observe_on_device(a, internal_wrench=True)
+            acc.add(a, w[k])
         if progress is not None:
             progress(step, nsteps)
     sums = acc.numpy()

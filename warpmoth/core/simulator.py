@@ -115,6 +115,7 @@ class Simulator:
         self.aero = AeroCoupling(self) if self.model.aero_model == AeroModel.UVLM else None
         self._pong = None
         self._graph = None
+        self._record_pairs = None  # run_metrics: its state, sums and captured record-pair graphs (core/runner.py)
 
     # ------------------------------------------------------------------ state
     def new_state(self) -> State:
