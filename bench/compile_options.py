@@ -43,6 +43,7 @@ sim = warpmoth.Simulator(warpmoth.load_scene("hawkmoth", {"numerics.precision": 
                          params=designs(B))
 a = sim.initial_state()
 sim.advance(a, 20)
+p20 = a.p.numpy()[0].tolist()
 wp.synchronize_device(dev)
 t = time.perf_counter()
 reps = 2
@@ -57,7 +58,7 @@ while True:
 rate = 2 * reps * B / el
 print(json.dumps({"level": level, "cpu_flags": flags, "device": dev, "precision": prec, "cold_wall_s": round(cold, 3),
                   "cold_cpu_s": round(cold_cpu, 3), "batch": B, "moth_steps_per_s": rate,
-                  "ok": int((a.status.numpy() == 0).sum()), "p_after_20_steps": a.p.numpy()[0].tolist()}))
+                  "ok": int((a.status.numpy() == 0).sum()), "p_after_20_steps": p20}))
 """
 
 

@@ -94,11 +94,8 @@ def main(argv=None):
     wp.init()
     dev = a.device
     B, N, M, L = a.batch, a.sections, a.chordwise, a.wake_rows
-    if a.fast_math:  # a module option (kernels/uvlm.py uvlm_module sets only enable_backward): a build of its own
-        S_name = "float64" if a.precision == "float64" else "float32"
-        wp.get_module(f"warpmoth_uvlm_{S_name}").options["fast_math"] = True
     lat = VortexLattice(B, N, M, wings=2, wake_rows=L, free_wake=a.free_wake, precision=a.precision, device=dev,
-                        solver=a.solver)
+                        solver=a.solver, fast_math=a.fast_math)
     K, Kw = lat.K, lat.Kw
     dt = 1.0 / (26.0 * 40)
     period = 40  # steps per flapping period (dt = 1 / (26 Hz x 40)): one period of frames, cycled (periodic motion)

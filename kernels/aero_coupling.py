@@ -36,7 +36,8 @@ from .spatial import spatial
 
 @functools.lru_cache(maxsize=None)
 def aero_coupling(S):
-    """The coupling kernels of scalar type S (adjoints off: the UVLM path has no gradients)."""
+    """The coupling kernels of scalar type S (adjoints off; the gradient re-registers lattice_surface and
+    section_wrench_density in its differentiable module, kernels/uvlm_grad.py)."""
     sp = spatial(S)
     fsw = forward_sweep(S)
     D = device_types(S)

@@ -40,6 +40,7 @@ import warp as wp
 from .aerodynamics import aerodynamics
 from .control import control_kernels
 from .data import device_types
+from .forward_sweep import forward_sweep
 from .spatial import kernel_module, spatial
 from .strain_modes import MAX_MODES
 
@@ -52,6 +53,7 @@ def backward_sweep(S, grad: bool = False):
     MOD = kernel_module(S, "observe", grad)
     aero = aerodynamics(S)
     ctl = control_kernels(S)
+    node_inertias = forward_sweep(S).node_inertias
     D = device_types(S)
     Model, ThoraxState = D.Model, D.ThoraxState
     SweepOutput, Observation, InternalWrench = D.SweepOutput, D.Observation, D.InternalWrench
@@ -135,9 +137,19 @@ def backward_sweep(S, grad: bool = False):
         node_eta = sweep.node_eta
         node_zeta = sweep.node_zeta
         node_F = sweep.node_F
-        node_M = sweep.node_M
+        node_M = sweep.node_M  # differentiable build only: the fast builds recompute M, M_add (node_inertias)
         node_Ma = sweep.node_Ma
         node_Fav = sweep.node_Fav
+        side = -one  # as the forward sweep: the membrane along -a (right wing) / +a (left wing)
+        if w == 1:
+            side = one
+        span = model.span[b]
+        mw = model.wing_mass[b]
+        lef = model.leading_edge_mass_fraction[b]
+        area = model.membrane_area[b]
+        rle = model.leading_edge_radius[b]
+        cmax = model.chord_max[b]
+        rho = model.air_density[b]
         node_xidot = sweep.node_strain_rate
         Lam = out.field
         last = n_nodes - 1
@@ -146,12 +158,16 @@ def backward_sweep(S, grad: bool = False):
         R_tip = node_R[b, w, last]
         p_tip = node_p[b, w, last]
         ed_tip = sp.twist_to_child(R_tip, p_tip, edj) + node_zeta[b, w, last]
-        f_next = inertial_minus_external(
-            node_M[b, w, last], node_Ma[b, w, last], node_eta[b, w, last], ed_tip, node_F[b, w, last]
-        )
+        if wp.static(grad):
+            Mu_tip = node_M[b, w, last]
+            Ma_tip = node_Ma[b, w, last]
+        else:
+            Mu_tip, Ma_tip = node_inertias(mw, lef, area, rle, cmax, span, rho, model.chord_shape, model.aero_terms,
+                                           side, S(float(last)) * dX)  # fmt: skip
+        f_next = inertial_minus_external(Mu_tip, Ma_tip, node_eta[b, w, last], ed_tip, node_F[b, w, last])
         lam = vec6()
         Lam[b, w, last] = lam
-        fa_tip = aero.added_mass_force(node_Ma[b, w, last], ed_tip, node_Fav[b, w, last])
+        fa_tip = aero.added_mass_force(Ma_tip, ed_tip, node_Fav[b, w, last])
         h = half * dX
         F_add = h * sp.wrench_to_parent(R_tip, p_tip, fa_tip)
         p_add = h * wp.dot(fa_tip, node_eta[b, w, last])
@@ -171,8 +187,14 @@ def backward_sweep(S, grad: bool = False):
             Ri = node_R[b, w, i]
             pi = node_p[b, w, i]
             ed = sp.twist_to_child(Ri, pi, edj) + node_zeta[b, w, i]
-            f_i = inertial_minus_external(node_M[b, w, i], node_Ma[b, w, i], node_eta[b, w, i], ed, node_F[b, w, i])
-            fa = aero.added_mass_force(node_Ma[b, w, i], ed, node_Fav[b, w, i])
+            if wp.static(grad):
+                Mu_i = node_M[b, w, i]
+                Ma_i = node_Ma[b, w, i]
+            else:
+                Mu_i, Ma_i = node_inertias(mw, lef, area, rle, cmax, span, rho, model.chord_shape, model.aero_terms,
+                                           side, S(float(i)) * dX)  # fmt: skip
+            f_i = inertial_minus_external(Mu_i, Ma_i, node_eta[b, w, i], ed, node_F[b, w, i])
+            fa = aero.added_mass_force(Ma_i, ed, node_Fav[b, w, i])
             # pose of node i+1 in node i: T = g_i^-1 g_i+1
             Rt = wp.transpose(Ri)
             RT = Rt * Rn

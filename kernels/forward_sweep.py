@@ -223,6 +223,21 @@ def forward_sweep(S, grad: bool = False):
         sigma = wing_mass * (one - leading_edge_fraction) / membrane_area
         return mu, sigma
 
+    @wp.func
+    def node_inertias(
+        wing_mass: S, leading_edge_fraction: S, membrane_area: S, rle: S, cmax: S, span: S, rho: S, chord_shape: int,
+        aero_terms: int, side: S, x: S,
+    ):
+        """(M_s + M_add, M_add) of the cross-section at X, node axes: the constant inertias of section_loads (eq 8 and
+        the flat-plate added mass), from the design alone.  The Lambda sweep (kernels/backward_sweep.py) recomputes
+        them instead of reading them from the observation sweep's node storage (72 of its 117 scalars a node: the
+        writes that made an observation cost several steps at large batches, bench/kernel_profile.py)."""
+        mu, sigma = wing_densities(wing_mass, leading_edge_fraction, span, membrane_area)
+        c = chord(chord_shape, cmax, span, x)
+        Ms = section_inertia(mu, rle, sigma, c, side)
+        Ma = aero.added_mass(aero_terms, rho, c, side)
+        return Ms + Ma, Ma
+
     def make_sweep_kernel(general: bool, module):
         """The forward-sweep kernel, two builds of one source: ``general`` = with the control input
         (kernels/control.py) and the modal segments of passive strains; otherwise the scene's laws and imposed strains
@@ -402,7 +417,8 @@ def forward_sweep(S, grad: bool = False):
                     kinetic = kinetic + weight * half * wp.dot(eta, h)
                     p_stat = p_stat + weight * wp.dot(fs, eta)
                     p_rot = p_rot + weight * wp.dot(fr, eta)
-                    out.node_Ma[b, w, i] = Ma
+                    if wp.static(grad) or model.aero_model != 0:  # (uvlm: the added-mass split reads it)
+                        out.node_Ma[b, w, i] = Ma
                     out.node_Fav[b, w, i] = fav
                     out.node_aero[b, w, i] = fs + fr
                     out.node_strain_rate[b, w, i] = vec3(
@@ -417,7 +433,8 @@ def forward_sweep(S, grad: bool = False):
                     out.node_eta[b, w, i] = eta
                     out.node_zeta[b, w, i] = zeta
                     out.node_F[b, w, i] = Fbar
-                    out.node_M[b, w, i] = Mu
+                    if wp.static(grad):  # the fast builds' Lambda sweep recomputes M and M_add (node_inertias)
+                        out.node_M[b, w, i] = Mu
                 if wp.static(grad):
                     if store_nodes == 0:  # the carried frame, for the next node
                         out.node_R[b, w, i] = GR
@@ -472,6 +489,7 @@ def forward_sweep(S, grad: bool = False):
         joint_pose=joint_pose,
         chord=chord,
         section_inertia=section_inertia,
+        node_inertias=node_inertias,
         elementary_rotation=elementary_rotation,
         elementary_translation=elementary_translation,
         rotate_twists=rotate_twists,

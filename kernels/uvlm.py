@@ -62,10 +62,10 @@ Each step (host: VortexLattice.step), K&P 13.12 "time-stepping":
      the wing, which keeps the sum of the legs' Kutta-Joukowski forces.  dGamma/dt = c0 Gamma(t) + c1 Gamma(t - dt)
      + c2 Gamma(t - dt - dt'): the host passes the backward difference of K&P 13.12 (``time_derivative="euler"``,
      first order: a lag of dt/2, e.g. 14 deg of phase on the added-mass force at k = 1 with U dt = c/4) or the
-     variable-step BDF2 (default, second order; the first step of a run uses Euler).  The force is normal to each
-     panel: leading-edge suction is NOT included (the thin-plate normal force; at angle of attack a the drag
-     therefore holds the full N sin a, like the quasi-steady ``thin_airfoil`` fit without suction, and a plunging
-     plate gets no thrust: tests/kernels/test_uvlm.py, impulse theorem).  The circulation terms as full
+     variable-step BDF2 (default, second order; the first two steps of a run use Euler: the impulsive start).  The
+     force is normal to each panel: leading-edge suction is NOT included (the thin-plate normal force; at angle of
+     attack a the drag therefore holds the full N sin a, like the quasi-steady ``thin_airfoil`` fit without suction,
+     and a plunging plate gets no thrust: tests/kernels/test_uvlm.py, impulse theorem).  The circulation terms as full
      Kutta-Joukowski vectors with this V (collocation-point velocity) over-predict the suction of a plunging, pitched
      plate by ~40 %: a right suction needs V at the bound segments, which is the other load model,
      panel_loads_kutta_joukowski (``loads = "kutta_joukowski"``, a second pass of ~2 K (4 K + S_w) evaluations).
@@ -105,18 +105,19 @@ from .uvlm_solve import FLAG_SINGULAR, dense_solve_kernels  # noqa: F401  (FLAG_
 FLAG_DIVERGED = 2  # convect_wake (free wake): an induced speed above the instance's bound, or a non-finite one
 
 
-def uvlm_module(S):
-    """The Warp module of the UVLM kernels of scalar type S (adjoints off: nothing differentiates this path yet)."""
-    mod = wp.get_module(f"warpmoth_uvlm_{S.__name__}")
-    mod.options["enable_backward"] = False
+def uvlm_module(S, fast_math: bool = False):
+    """The Warp module of the UVLM kernels of scalar type S (adjoints off; differentiable: kernels/uvlm_grad.py);
+    ``fast_math``: a build of its own with CUDA fast math (approximate float32 division, sqrt; the CPU ignores it)."""
+    mod = wp.get_module(f"warpmoth_uvlm_{S.__name__}" + ("_fast" if fast_math else ""))
+    mod.options["enable_backward"], mod.options["fast_math"] = False, bool(fast_math)
     return mod
 
 
 @functools.lru_cache(maxsize=None)
-def uvlm(S):
-    """@wp.func's and @wp.kernel's of the UVLM for scalar type S (wp.float32 / wp.float64), built once."""
+def uvlm(S, fast_math: bool = False):
+    """@wp.func's and @wp.kernel's of the UVLM for scalar type S (wp.float32 / wp.float64), built once per build."""
     vec3, _, vec6, mat33, _ = scalar_types(S)
-    MOD = uvlm_module(S)
+    MOD = uvlm_module(S, fast_math)
     zero = S(0.0)
     inv_four_pi = 1.0 / (4.0 * math.pi)  # Python float: Warp evaluates S(1/(4 pi)) in float32 inside functions
 
@@ -587,32 +588,14 @@ def uvlm(S):
         out[q] = v
 
     return types.SimpleNamespace(
-        vec3=vec3,
-        segment_velocity=segment_velocity,
-        ring_velocity=ring_velocity,
-        ring_grid=ring_grid,
-        panel_geometry=panel_geometry,
-        influence_matrix=influence_matrix,
-        wake_velocity_rhs=wake_velocity_rhs,
-        solve_dense=solve.solve_dense,
-        lu_pivot=solve.lu_pivot,
-        lu_eliminate=solve.lu_eliminate,
-        lu_back_substitute=solve.lu_back_substitute,
-        lu_finish=solve.lu_finish,
-        panel_loads=panel_loads,
-        panel_loads_kutta_joukowski=kj.panel_loads_kutta_joukowski,
-        section_loads=section_loads,
-        total_loads=total_loads,
-        leading_edge_points=leading_edge_points,
-        surface_from_nodes=surface_from_nodes,
-        section_wrench_density=section_wrench_density,
-        vec6=vec6,
-        mat33=mat33,
-        convect_wake=convect_wake,
-        surface_speed_bound=surface_speed_bound,
-        shed_wake_strengths=shed_wake_strengths,
-        induced_velocity_at=induced_velocity_at,
-        segment_velocities=segment_velocities,
-        segment_velocity_sums=segment_velocity_sums,
-        module=MOD,
-    )
+        vec3=vec3, vec6=vec6, mat33=mat33, segment_velocity=segment_velocity, ring_velocity=ring_velocity,
+        segment_velocity_rel=segment_velocity_rel, mat_index=mat_index, wake_point=wake_point,
+        wake_gamma_at=wake_gamma_at, aged_core=aged_core, ring_grid=ring_grid, panel_geometry=panel_geometry,
+        influence_matrix=influence_matrix, wake_velocity_rhs=wake_velocity_rhs, panel_loads=panel_loads,
+        section_loads=section_loads, total_loads=total_loads, leading_edge_points=leading_edge_points,
+        surface_from_nodes=surface_from_nodes, section_wrench_density=section_wrench_density, convect_wake=convect_wake,
+        surface_speed_bound=surface_speed_bound, shed_wake_strengths=shed_wake_strengths,
+        induced_velocity_at=induced_velocity_at, segment_velocities=segment_velocities,
+        segment_velocity_sums=segment_velocity_sums, module=MOD, solve_dense=solve.solve_dense, lu_pivot=solve.lu_pivot,
+        lu_eliminate=solve.lu_eliminate, lu_back_substitute=solve.lu_back_substitute, lu_finish=solve.lu_finish,
+        panel_loads_kutta_joukowski=kj.panel_loads_kutta_joukowski)  # fmt: skip

@@ -183,8 +183,8 @@ def test_adjoint_specs_keep_their_fingerprint_and_fd_specs_differ(tmp_path):
 @pytest.mark.parametrize(
     "extra, model, variable, words",
     [
-        ('gradient = "adjoint"', "uvlm", '"kinematics.torsion.alpha1"', ["gradient", "'adjoint'", "uvlm",
-                                                                          "'finite_difference'"]),
+        ('gradient = "adjoint"', "uvlm", '"kinematics.flap.frequency"', ["kinematics.flap.frequency", "uvlm",
+                                                                          "time step"]),
         ("", "uvlm", '"kinematics.flap.frequency"', ["kinematics.flap.frequency", "uvlm", "time step"]),
         ('gradient = "fd"', "quasi_steady", '"kinematics.torsion.alpha1"', ["gradient", "'fd'", "'adjoint'",
                                                                              "'finite_difference'"]),

@@ -36,18 +36,18 @@ def test_graph_replayed_records_equal_the_plain_launches(scene, overrides, devic
     assert sim._record_pairs is not None and len(sim._record_pairs.graphs) >= 2  # the graphs were used
 
 
-def test_reused_graphs_after_set_params_equal_a_fresh_simulator():
+def test_reused_graphs_after_set_params_equal_a_fresh_simulator(device):
     ov = {"numerics.nodes": 6, "numerics.steps_per_period": 40, "thorax.mode": "tethered"}
     scene = warpmoth.load_scene("hawkmoth", ov)
     p1 = {"kinematics.flap.amplitude_deg": np.array([50.0, 60.0])}
     p2 = {"kinematics.flap.amplitude_deg": np.array([55.0, 65.0])}
-    sim = warpmoth.Simulator(scene, batch=2, params=p1)
+    sim = warpmoth.Simulator(scene, batch=2, params=p1, device=device)
     first = sim.run_metrics(periods=2)
     n = len(sim._record_pairs.graphs)
     sim.set_params(p2)
     second = sim.run_metrics(periods=2)
     assert len(sim._record_pairs.graphs) == n  # replayed, not captured again
-    _equal(second, warpmoth.Simulator(scene, batch=2, params=p2).run_metrics(periods=2, use_graph=False))
+    _equal(second, warpmoth.Simulator(scene, batch=2, params=p2, device=device).run_metrics(periods=2, use_graph=False))
     assert not np.allclose(first["mean_lift_N"], second["mean_lift_N"])  # the new designs were run
     sim.set_params(p1)
     _equal(first, sim.run_metrics(periods=2))  # and the sums were zeroed between the runs

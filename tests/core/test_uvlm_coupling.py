@@ -195,9 +195,12 @@ def test_what_uvlm_refuses_by_name(tmp_path):
         warpmoth.Simulator(warpmoth.load_scene("hawkmoth-passive", {**TINY, **UVLM})).run(periods=0.1)
     with pytest.raises(SceneError, match="kinematics.flap.frequency"):
         warpmoth.Simulator(sc, batch=2, params={"kinematics.flap.frequency": np.array([25.0, 26.0])})
+    # the lattice's adjoint covers the prescribed wake and Bernoulli loads (tests/core/test_uvlm_gradients.py); the
+    # free wake is refused by key and value before anything compiles
+    free = warpmoth.Simulator(warpmoth.load_scene("hawkmoth", {**HOVER, **UVLM, "aerodynamics.uvlm.wake": "free"}))
+    with pytest.raises(GradientError, match="aerodynamics.uvlm.wake = 'free'"):
+        free.gradients("mean_lift_N", ["wing.span"], periods=0.1)
     sim = warpmoth.Simulator(sc)
-    with pytest.raises(GradientError, match="uvlm"):
-        sim.gradients("mean_lift_N", ["wing.span"], periods=0.1)
     s0, s1, s2, s3 = sim.initial_state(), sim.new_state(), sim.new_state(), sim.new_state()
     sim.step(s0, s1)
     sim.step(s1, s2)

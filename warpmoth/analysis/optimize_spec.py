@@ -6,9 +6,11 @@ The gradient (field ``gradient``): ``"adjoint"`` (reverse mode through the step 
 :class:`~warpmoth.core.gradients.GradientEngine`: one forward and one backward pass per metric) or
 ``"finite_difference"`` (:class:`~warpmoth.analysis.fd_gradients.FiniteDifferenceGradients`: one forward
 ``run_metrics`` of starts x (2 d + 1) instances, central differences of step ``fd_step`` x the box width, one-sided
-second order within a step of a bound).  Default ``"adjoint"``; under ``aerodynamics.model = "uvlm"`` (no adjoint)
-``"finite_difference"`` is the default and the only one allowed, and ``kinematics.flap.frequency`` cannot be a
-variable (the batch shares one time step).  ``fd_step`` (default 1e-3, in (0, 0.1]) only with finite differences.
+second order within a step of a bound).  Default ``"adjoint"``; under ``aerodynamics.model = "uvlm"``
+``"finite_difference"`` is the default; ``"adjoint"`` (the lattice's adjoint, warpmoth/core/uvlm_gradients.py) is
+allowed for imposed wings with the prescribed wake and the Bernoulli loads (other values refused by name), and
+``kinematics.flap.frequency`` cannot be a variable with either (the batch shares one time step).  ``fd_step``
+(default 1e-3, in (0, 0.1]) only with finite differences.
 A spec whose gradient resolves to ``"adjoint"`` has the fingerprint it had before the field existed (its stored runs
 resume).
 
@@ -174,16 +176,19 @@ class OptimizeSpec:
     def _check_gradient(self, scene):
         """``gradient`` and ``fd_step`` against the scene (module doc): refused by name before anything runs."""
         from warpmoth.analysis.fd_gradients import FREQUENCY_KEY, MAX_REL_STEP
+        from warpmoth.core.uvlm_gradients import uvlm_adjoint_refusals
 
         uvlm = scene["aerodynamics.model"] == "uvlm"
         if self.gradient is not None and self.gradient not in GRADIENTS:
             raise OptimizeSpecError(f"gradient = {self.gradient!r}: one of 'adjoint', 'finite_difference' (default "
                                     "'adjoint'; under aerodynamics.model = 'uvlm' 'finite_difference')")  # fmt: skip
         method = self.gradient_method(scene)
-        if uvlm and method == "adjoint":
-            raise OptimizeSpecError("gradient = 'adjoint' with aerodynamics.model = 'uvlm': the vortex lattice has "
-                                    "no adjoint; allowed: gradient = 'finite_difference' (the default under "
-                                    "uvlm)")  # fmt: skip
+        if uvlm and method == "adjoint":  # the lattice's adjoint (warpmoth/core/uvlm_gradients.py) covers these
+            for key, value, what in uvlm_adjoint_refusals(scene):
+                raise OptimizeSpecError(f"gradient = 'adjoint' with aerodynamics.model = 'uvlm' and {key} = "
+                                        f"{value!r}: {what}; allowed: gradient = 'finite_difference' (the default "
+                                        "under uvlm), or the lattice's adjoint: imposed wings, aerodynamics.uvlm.wake "
+                                        "= 'prescribed', aerodynamics.uvlm.loads = 'bernoulli'")  # fmt: skip
         if method == "adjoint" and scene["numerics.integrator"] != "rk4":
             raise OptimizeSpecError(f"gradient = 'adjoint' with numerics.integrator = "
                                     f"{scene['numerics.integrator']!r}: only 'rk4' is differentiated; allowed: "
@@ -196,7 +201,7 @@ class OptimizeSpec:
                 raise OptimizeSpecError(f"fd_step = {self.fd_step!r}: must be a number in (0, {MAX_REL_STEP}] (the "
                                         "finite-difference step as a fraction of each variable's box "
                                         "width)")  # fmt: skip
-        if method == "finite_difference" and uvlm and FREQUENCY_KEY in self.variables:
+        if uvlm and FREQUENCY_KEY in self.variables:  # either gradient: the lattices step together
             raise OptimizeSpecError(f"variables: '{FREQUENCY_KEY}' with aerodynamics.model = 'uvlm': the batch "
                                     "shares one time step (its lattices shed one wake row per step together), so the "
                                     "flap frequency cannot vary per instance; allowed: the other keys, or "

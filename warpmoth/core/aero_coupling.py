@@ -99,7 +99,8 @@ Design
   (each step or observation at the lattice's time reuses its solve, one step later advances it, a state at the
   lattice's start time restarts it from rest; any other time is refused by name); ``Simulator.run`` /
   ``run_metrics`` restart it from rest.  No CUDA graph capture (the lattice step
-  is driven from the host), no gradients, one time step for the whole batch.
+  is driven from the host), one time step for the whole batch.  Gradients: warpmoth/core/uvlm_gradients.py (the
+  lattice's adjoint, imposed wings, prescribed wake, Bernoulli loads).
 - **Resume.** :meth:`AeroCoupling.state_dict` / :meth:`AeroCoupling.load_state_dict` carry everything that passes
   from one solve to the next (:data:`STATE_VERSION`; the run checkpoints store it with every chunk,
   warpmoth/core/checkpoint.py, and a resumed run equals the uninterrupted one bitwise: tests/core/test_uvlm_resume.py).
@@ -193,6 +194,7 @@ class AeroCoupling:
             core_growth=float(scene["aerodynamics.uvlm.core_growth"]),
             wake_core_ramp_time=WAKE_CORE_RAMP_PERIODS * self.dt * model.steps_per_period,
             loads=scene["aerodynamics.uvlm.loads"], precision=model.precision, device=sim.device,
+            fast_math=bool(scene["aerodynamics.uvlm.fast_math"]),
         )  # fmt: skip
         S, dev, B, N, M = sim.scalar_type, sim.device, self.B, self.N, self.M
         self.kernels = aero_coupling(S)

@@ -16,7 +16,8 @@ At non-smooth points Warp's adjoints of |x| and sign(x) are the one-sided deriva
 (kernels/aerodynamics.py ``smooth_ties``) lift and drag are the mean of their two one-sided branches.  With the
 Dickinson fits the sampled period mean jumps where a flow-angle crossing passes a sample: the gradient is that of
 the smooth pieces.  Not differentiated: the ROS2 integrator (refused), peak metrics, displacement and attitude
-change, the ``initial.*`` keys, a running control transition.  Diverged instances get NaN gradients.
+change, the ``initial.*`` keys, a running control transition.  Diverged instances get NaN gradients.  Under
+``aerodynamics.model = "uvlm"`` the engine is warpmoth/core/uvlm_gradients.py's (the vortex lattice on the tape).
 """
 
 from __future__ import annotations
@@ -272,12 +273,21 @@ def check_gradient_request(metric, params, periods) -> tuple[list[str], list[str
     return metrics, params
 
 
+ENGINES: dict = {}  # engines of other aerodynamic models, registered by their modules (simulator.py imports them)
+
+
 class GradientEngine:
     """Reverse-mode gradients of the period-mean metrics of a :class:`~warpmoth.Simulator`'s batch (module doc).
 
     >>> eng = GradientEngine(sim)
     >>> g = eng.gradients("mean_lift_N", ["kinematics.flap.amplitude_deg"], periods=2)
     """
+
+    def __new__(cls, sim):
+        """A Simulator under aerodynamics.model = "uvlm" gets the lattice's engine (warpmoth/core/uvlm_gradients.py)."""
+        if cls is GradientEngine and getattr(sim, "aero", None) is not None:
+            return super().__new__(ENGINES["uvlm"])  # registered by warpmoth/core/uvlm_gradients.py at its import
+        return super().__new__(cls)
 
     def __init__(self, sim):
         m = sim.model

@@ -235,6 +235,17 @@ SCHEMA: dict[str, Spec] = {
         "bound segments with the full local velocity plus the dGamma/dt term (Simpson et al. 2013; the potential "
         "flow's force, leading-edge suction included; ~2-3x the load cost; docs/uvlm.md)",
     ),
+    "aerodynamics.uvlm.fast_math": Spec(
+        "bool",
+        False,
+        "uvlm on CUDA: compile the lattice's kernels with fast math (approximate float32 division and square root: "
+        "2.3x the Biot-Savart rate on an H200, total forces within ~1e-5 relative of the IEEE build in float32; the "
+        "CPU ignores it; docs/uvlm.md)",
+        "",
+        False,
+        None,
+        "true or false",
+    ),
     "aerodynamics.uvlm.core_fraction": Spec(
         "float",
         0.1,

@@ -20,7 +20,7 @@ import warp as wp
 from warpmoth.core import resources, runner, stability
 from warpmoth.core.aero_coupling import AeroCoupling
 from warpmoth.core.control import Control, check_state
-from warpmoth.core.errors import DeviceError, GradientError
+from warpmoth.core.errors import DeviceError
 from warpmoth.core.frames import euler_zyx_to_quat, node_accelerations, node_world, quat_to_matrix  # noqa: F401
 from warpmoth.core.gradients import GradientEngine, check_gradient_request
 from warpmoth.core.layout import STAGE_RATES, STAGE_STATES, STEP_SWEEPS, modal_sweep_shapes
@@ -30,6 +30,7 @@ from warpmoth.core.runner import RunInterrupted  # noqa: F401  (re-exported)
 from warpmoth.core.scene import Scene, SceneError, load_scene
 from warpmoth.core.stability import MAX_STEPS  # noqa: F401  (re-exported)
 from warpmoth.core.state import Observation, ObservationBuffers, State, allocate, modal_shape  # noqa: F401
+from warpmoth.core.uvlm_gradients import check_lattice_gradient  # (and registers the lattice's GradientEngine)
 from warpmoth.core.warp_init import quiet_warp_logs
 from warpmoth.kernels import backward_sweep, forward_sweep, scalar_types, thorax_dynamics
 from warpmoth.kernels.data import AeroModel, Mode, device_types
@@ -264,12 +265,8 @@ class Simulator:
         checkpoints every ``checkpoint_every`` steps (warpmoth/core/gradients.py).  The differentiable kernels
         compile on the first call."""
         check_gradient_request(metric, params, periods)  # before the engine is built (compiles, allocates)
-        if self.aero is not None:
-            raise GradientError(
-                "gradients with aerodynamics.model = 'uvlm': the vortex lattice has no adjoint: use batched finite "
-                "differences (warpmoth.analysis.fd_gradients.FiniteDifferenceGradients, what `warpmoth optimize` "
-                "uses under uvlm) or aerodynamics.model = 'quasi_steady'"
-            )
+        if self.aero is not None:  # the lattice's adjoint (warpmoth/core/uvlm_gradients.py): refused by name first
+            check_lattice_gradient(self.scene)
         if getattr(self, "_gradient_engine", None) is None or self._gradient_engine.model is not self.model:
             self._gradient_engine = GradientEngine(self)
         return self._gradient_engine.gradients(metric, params, periods, record_every, checkpoint_every)

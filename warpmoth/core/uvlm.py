@@ -156,6 +156,7 @@ class VortexLattice:
         matrix_layout: str = "auto",
         precision: str = "float64",
         device: str = "cpu",
+        fast_math: bool = False,
     ):
         for key, val, lo in (("batch", batch, 1), ("sections", sections, 2), ("chordwise", chordwise, 1),
                              ("wings", wings, 1), ("wake_rows", wake_rows, 1)):
@@ -195,7 +196,8 @@ class VortexLattice:
         self.precision = precision
         self.S, self.np_dtype = _DTYPES[precision]
         self.device = _device(device)
-        self.k = uvlm(self.S)
+        self.fast_math = bool(fast_math)  # CUDA float32: a fast-math build of the kernels (kernels/uvlm.py)
+        self.k = uvlm(self.S, self.fast_math)
         vec3 = self.k.vec3
         B, N, M, W, L = self.B, self.N, self.M, self.W, self.L
         self.K = W * (N - 1) * M
@@ -368,7 +370,11 @@ class VortexLattice:
         nw = state_in.n_wake
         self.launch_wake_rhs(state_in)
         self.launch_solve(state_out.gamma)
-        c0, c1, c2 = dgamma_dt_weights(dt, state_in.dt if state_in.steps >= 1 else 0.0, self.time_derivative)
+        # BDF2 needs two steps of smooth history: the first step (from rest) is the impulsive start, Gamma jumping
+        # from 0 (Euler: its whole impulse), the second is Euler too (Gamma_n-2 = 0 is the rest state, not a point of
+        # the motion's history: BDF2 across the jump takes back half the start's impulse, rho sum Gamma_0 A / 2, an
+        # O(1) error in the force's time integral at every dt; tests/core/test_uvlm_impulse.py), then BDF2
+        c0, c1, c2 = dgamma_dt_weights(dt, state_in.dt if state_in.steps >= 2 else 0.0, self.time_derivative)
         if self.loads == "bernoulli":
             wp.launch(k.panel_loads, dim=(B, K),
                       inputs=[state_out.gamma, state_in.gamma, self._vkin, self._vwake, self._normal, self._area,
