@@ -238,11 +238,15 @@ def forward_sweep(S, grad: bool = False):
         Ma = aero.added_mass(aero_terms, rho, c, side)
         return Ms + Ma, Ma
 
-    def make_sweep_kernel(general: bool, module):
-        """The forward-sweep kernel, two builds of one source: ``general`` = with the control input
+    def make_sweep_kernel(general: bool, module, store: int = -1):
+        """The forward-sweep kernel, builds of one source: ``general`` = with the control input
         (kernels/control.py) and the modal segments of passive strains; otherwise the scene's laws and imposed strains
-        only (the fast path: fewer registers; compile-time branches, wp.static)."""
+        only (the fast path: fewer registers; compile-time branches, wp.static).  ``store``: -1, the launch's
+        ``store_nodes`` decides (one kernel for the stages and the observations: the CPU); 0 or 1, fixed at compile
+        time, the argument ignored (CUDA: the stages' kernel then carries no observation code, whose registers cost
+        the stage sweep ~6 % on an H200, bench/RESULTS.md session 7)."""
         GENERAL = general
+        STORE = store
 
         def wing_forward_sweep(
             # model
@@ -260,6 +264,11 @@ def forward_sweep(S, grad: bool = False):
             modal accelerations: the imposed-strain algorithm then evaluates a passive wing whose accelerations are
             known (observation sweeps)."""
             b, w = wp.tid()
+            stored = store_nodes
+            if wp.static(STORE == 0):
+                stored = 0
+            if wp.static(STORE == 1):
+                stored = 1
             t = state.t[b]
             n_nodes = model.nodes
             kind_x = model.torsion_profile
@@ -407,7 +416,7 @@ def forward_sweep(S, grad: bool = False):
                 Mj = Mj + weight * sp.congruence_pose(GR, Gp, Mu)
                 # F_gyr,j - F_ext,j accumulated together (26) - (25): one transport per node
                 Bsum = Bsum + weight * sp.wrench_to_parent(GR, Gp, Mu * zeta - sp.coad(eta, Ms * eta) - Fbar)
-                if store_nodes == 1:
+                if stored == 1:
                     h = Ms * eta  # structural momentum
                     Hj = Hj + weight * sp.wrench_to_parent(GR, Gp, h)
                     # impulse of the fluid (Kirchhoff): M_add times the twist relative to the air
@@ -436,14 +445,14 @@ def forward_sweep(S, grad: bool = False):
                     if wp.static(grad):  # the fast builds' Lambda sweep recomputes M and M_add (node_inertias)
                         out.node_M[b, w, i] = Mu
                 if wp.static(grad):
-                    if store_nodes == 0:  # the carried frame, for the next node
+                    if stored == 0:  # the carried frame, for the next node
                         out.node_R[b, w, i] = GR
                         out.node_p[b, w, i] = Gp
                         out.node_eta[b, w, i] = eta
                         out.node_zeta[b, w, i] = zeta
                     out.M_root[b, w] = Mj  # the running sums, for the code after the loop
                     out.B_root[b, w] = Bsum
-                    if store_nodes == 1:
+                    if stored == 1:
                         out.carry_momentum[b, w] = Hj
                         out.carry_fluid_impulse[b, w] = Hfj
                         out.carry_first[b, w] = first
@@ -451,7 +460,7 @@ def forward_sweep(S, grad: bool = False):
             if wp.static(grad):  # the running sums after the loop, from the arrays it wrote (see the factory's doc)
                 Mj = out.M_root[b, w]
                 Bsum = out.B_root[b, w]
-                if store_nodes == 1:
+                if stored == 1:
                     Hj = out.carry_momentum[b, w]
                     Hfj = out.carry_fluid_impulse[b, w]
                     first = out.carry_first[b, w]
@@ -460,7 +469,7 @@ def forward_sweep(S, grad: bool = False):
             out.M_plus[b, w] = sp.congruence_pose(R_oj, P_oj, Mj)
             out.node_speed_sq_max[b, w] = speed2
             out.F_plus[b, w] = sp.wrench_to_parent(R_oj, P_oj, -Bsum - Mj * zeta_j)
-            if store_nodes == 1:
+            if stored == 1:
                 out.M_root[b, w] = Mj
                 out.B_root[b, w] = Bsum
                 out.zeta_root[b, w] = zeta_j
@@ -482,9 +491,17 @@ def forward_sweep(S, grad: bool = False):
     else:
         wing_forward_sweep = make_sweep_kernel(False, MOD)
         wing_forward_sweep_general = make_sweep_kernel(True, kernel_module(S, "sweep_general"))
+        # CUDA: the fast path's stage and observation sweeps as two compile-time builds, in modules of their own
+        # (loaded instead of the "sweep" module on CUDA devices: kernels/spatial.py path_parts)
+        wing_forward_sweep_stage = make_sweep_kernel(False, kernel_module(S, "sweep_stage"), 0)
+        wing_forward_sweep_store = make_sweep_kernel(False, kernel_module(S, "sweep_store"), 1)
 
+    if grad:
+        wing_forward_sweep_stage = wing_forward_sweep_store = wing_forward_sweep
     ns = types.SimpleNamespace(
         wing_forward_sweep=wing_forward_sweep,
+        wing_forward_sweep_stage=wing_forward_sweep_stage,
+        wing_forward_sweep_store=wing_forward_sweep_store,
         wing_forward_sweep_general=wing_forward_sweep_general,
         joint_pose=joint_pose,
         chord=chord,

@@ -23,7 +23,7 @@ MODULE_PARTS = ("sweep", "thorax", "thorax_observe", "observe")
 # modules of other paths, compiled only by a scene whose path uses them (see :func:`path_parts`), else on first launch:
 # the general sweep (control input, passive wings), thorax_dynamics.py's ROS2 step and modal solve (passive wings,
 # numerics.integrator = "ros2"), modal_<mx>_<my>_<mz>[_ctl] (kernels/generalized_dynamics.py)
-OTHER_PARTS = ("sweep_general", "thorax_modal")
+OTHER_PARTS = ("sweep_general", "thorax_modal", "sweep_stage", "sweep_store")
 
 
 def kernel_module(S, part: str, grad: bool = False):
@@ -56,22 +56,27 @@ def kernels_cached(precision: str, device, extra_parts=()) -> bool:
     if not root.is_dir():
         return False
     kind = "cpu" if str(device).startswith("cpu") else "sm"
+    parts = path_parts(any(str(e).startswith("modal_") for e in extra_parts), cuda=kind == "sm") + tuple(extra_parts)
     return all(
         any(
             kind in "".join(f.name for f in d.iterdir())
             for d in root.glob(f"wp_warpmoth_{p}_{precision}_*")
             if d.is_dir()
         )
-        for p in path_parts(any(str(e).startswith("modal_") for e in extra_parts)) + tuple(extra_parts)
+        for p in parts
     )
 
 
-def path_parts(passive: bool, integrator: str = "rk4") -> tuple[str, ...]:
+def path_parts(passive: bool, integrator: str = "rk4", cuda: bool = False) -> tuple[str, ...]:
     """The kernel modules (parts, :func:`kernel_module`) that a scene's code path launches and a Simulator loads up
     front: the imposed-strain RK4 path's :data:`MODULE_PARTS`, plus the ROS2 step / modal solve (``thorax_modal``)
     and the general sweep for passive wings or the ROS2 integrator.  Anything else (a control input engaged later,
-    gradients, the vortex lattice) compiles when first launched, in the same process."""
+    gradients, the vortex lattice) compiles when first launched, in the same process.  ``cuda``: the fast sweep as
+    its stage and observation builds (``sweep_stage``, ``sweep_store``: kernels/forward_sweep.py) instead of
+    ``sweep``."""
     parts = tuple(MODULE_PARTS)
+    if cuda:
+        parts = tuple(q for p in parts for q in (("sweep_stage", "sweep_store") if p == "sweep" else (p,)))
     if passive or integrator == "ros2":
         parts += ("thorax_modal",)
     if passive:

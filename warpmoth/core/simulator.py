@@ -93,7 +93,9 @@ class Simulator:
         # passive strains) only when a passive wing needs it for its observations (or a control is engaged: lazily)
         metric_kernels(S)  # built before the load: a kernel added to a loaded module would recompile all of it
         extra = [self.modal_kernels.module] if self.model.passive else []
-        load_kernels(S, dev, extra=extra, parts=path_parts(self.model.passive, scene["numerics.integrator"]))
+        self._split_sweep = wp.get_device(dev).is_cuda  # CUDA: the stage and observation sweeps are two builds
+        load_kernels(S, dev, extra=extra,
+                     parts=path_parts(self.model.passive, scene["numerics.integrator"], self._split_sweep))
         self.model_data = self.model.device(S, dev)  # kernels/data.py Model: one named array per parameter
         self.integrator = self.scene["numerics.integrator"]
         mshape = modal_shape(B, self.model.n_modes)
@@ -153,7 +155,13 @@ class Simulator:
         and the modal accelerations ``self._qdd`` (set by the observation's modal solve)."""
         c = control or self.control
         general = c.engaged or self.model.passive  # compile-time variants of one kernel source
-        kernel = self.forward_kernels.wing_forward_sweep_general if general else self.forward_kernels.wing_forward_sweep
+        fk = self.forward_kernels
+        if general:
+            kernel = fk.wing_forward_sweep_general
+        elif self._split_sweep:
+            kernel = fk.wing_forward_sweep_store if store_nodes else fk.wing_forward_sweep_stage
+        else:
+            kernel = fk.wing_forward_sweep
         wp.launch(kernel, dim=(self.model.batch, 2), device=self.device,
                   inputs=[self.model_data, int(store_nodes), c.data, st.data, self._qdd], outputs=[sweep])  # fmt: skip
 
