@@ -243,8 +243,9 @@ def forward_sweep(S, grad: bool = False):
         (kernels/control.py) and the modal segments of passive strains; otherwise the scene's laws and imposed strains
         only (the fast path: fewer registers; compile-time branches, wp.static).  ``store``: -1, the launch's
         ``store_nodes`` decides (one kernel for the stages and the observations: the CPU); 0 or 1, fixed at compile
-        time, the argument ignored (CUDA: the stages' kernel then carries no observation code, whose registers cost
-        the stage sweep ~6 % on an H200, bench/RESULTS.md session 7)."""
+        time, the argument ignored (CUDA: the stages' kernel then carries no observation code: on one H200 at
+        B = 65536, N = 32, float32 the four stage sweeps of a step take 1125 us against 1444 us for the runtime
+        build, and the forward path runs 5.76e7 moth-steps/s against 4.71e7 before; bench/RESULTS.md session 7)."""
         GENERAL = general
         STORE = store
 
