@@ -162,7 +162,8 @@ def uvlm_grad(S):
             rhs_bar[b, c] = rhs_bar[b, c] + lam[b, c]
 
     return types.SimpleNamespace(
-        vec3=vec3, module=MOD, solve_dense=k.solve_dense, ring_grid=again(k.ring_grid),
+        vec3=vec3, module=MOD, solve_dense=k.solve_dense, lu_pivot=k.lu_pivot, lu_eliminate=k.lu_eliminate,
+        lu_back_substitute=k.lu_back_substitute, lu_finish=k.lu_finish, ring_grid=again(k.ring_grid),
         panel_geometry=again(k.panel_geometry), influence_matrix=again(k.influence_matrix),
         panel_loads=again(k.panel_loads), shed_wake_strengths=again(k.shed_wake_strengths),
         lattice_surface=again(ac.lattice_surface), section_wrench_density=again(ac.section_wrench_density),

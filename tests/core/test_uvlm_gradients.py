@@ -31,11 +31,13 @@ def _lift_sum(f: wp.array(dtype=wp.vec3d), m: wp.array2d(dtype=wp.vec3d), wf: fl
 
 
 # ------------------------------------------------------------------------------------------------ stage 1: the solve
-def test_solve_adjoint_against_numpy():
+@pytest.mark.parametrize("solver", ["instance", "columns"])
+def test_solve_adjoint_against_numpy(solver):
     """Gamma = A^-1 rhs on a random well-conditioned system (B = 2, K = 4): the taped solve's A_bar, rhs_bar of
     L = w . Gamma equal the closed form (-A^-T w Gamma^T, A^-T w by numpy) and central finite differences of numpy's
-    solve."""
-    lt = LatticeTape(2, 3, 2, 1, 1, S, DEV)  # K = (3 - 1) 2 = 4
+    solve; with the per-instance solve (the CPU default) and the column-parallel one (the CUDA default)."""
+    lt = LatticeTape(2, 3, 2, 1, 1, S, DEV, solver=solver)  # K = (3 - 1) 2 = 4
+    assert lt.solver == solver
     B, K = lt.B, lt.K
     rng = np.random.default_rng(3)
     A = rng.normal(size=(B, K, K)) + 4.0 * np.eye(K)
@@ -392,3 +394,20 @@ def test_engine_refuses_lattice_states_that_do_not_fit(monkeypatch):
     with pytest.raises(ResourceError, match="aerodynamics.uvlm.wake_periods = 0.25"):
         eng.gradients("mean_lift_N", [KEYS[0]], periods=0.5, checkpoint_every=1)
     assert eng.gradients("mean_lift_N", [KEYS[0]], periods=0.5, checkpoint_every=5).info["checkpoint_every"] == 5
+
+
+def test_engine_column_solve_equals_the_per_instance_solve():
+    """The engine's forward and transposed solves column by column (the CUDA default) give the per-instance solve's
+    gradients to round-off (the CPU runs both)."""
+    import warpmoth
+    from warpmoth.core.gradients import GradientEngine
+
+    scene = warpmoth.load_scene("hawkmoth", {**SMALL, "thorax.mode": "tethered"})
+    eng = GradientEngine(warpmoth.Simulator(scene))
+    assert eng.lat.solver == "instance"
+    g1 = eng.gradients("mean_lift_N", list(KEYS), periods=0.25)
+    eng.lat.solver = "columns"
+    g2 = eng.gradients("mean_lift_N", list(KEYS), periods=0.25)
+    for key in KEYS:
+        np.testing.assert_allclose(g2[key], g1[key], rtol=1e-11)
+        assert np.all(np.abs(g1[key]) > 0)

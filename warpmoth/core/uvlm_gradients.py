@@ -61,7 +61,8 @@ class LatticeTape:
     L wake rows (prescribed wake, Bernoulli loads; module docstring).  ``step`` may run inside a wp.Tape: it records
     every launch and the solve's adjoint.  Cores: :meth:`set_cores` (constants)."""
 
-    def __init__(self, batch, sections, chordwise, wings, wake_rows, scalar_type, device, time_derivative="bdf2"):
+    def __init__(self, batch, sections, chordwise, wings, wake_rows, scalar_type, device, time_derivative="bdf2",
+                 solver="auto"):
         self.B, self.N, self.M, self.W, self.L = int(batch), int(sections), int(chordwise), int(wings), int(wake_rows)
         self.S, self.device, self.time_derivative = scalar_type, device, time_derivative
         self.k = uvlm_grad(scalar_type)
@@ -86,6 +87,12 @@ class LatticeTape:
                        self.sec_f, self.sec_m, self.tot_f]  # fmt: skip
         self._A_work, self._rhs_work, self._lam = z(B * K * K, grad=False), z((B, K), grad=False), z((B, K), grad=False)
         self.flags, self._adj_flags = wp.zeros(B, dtype=int, device=device), wp.zeros(B, dtype=int, device=device)
+        # the dense solves (forward and transposed): one thread per instance, or column by column as VortexLattice's
+        # "columns" solve (threads over rows and instances: the CUDA default, as warpmoth/core/uvlm.py's "auto")
+        if solver not in ("auto", "instance", "columns"):
+            raise ValueError(f"solver = {solver!r}: must be 'auto', 'instance' or 'columns'")
+        self.solver = ("columns" if self._inter else "instance") if solver == "auto" else solver
+        self._x, self._bad = wp.zeros((B, K), dtype=scalar_type, device=device), wp.zeros(B, dtype=int, device=device)
         # the cores: functions of the first step's geometry (set_cores), their adjoints summed over the whole run
         self.core, self.wake_core, self.wake_ramp = (z(B) for _ in range(3))
         self.growth_dt = z(B, grad=False)
@@ -191,16 +198,33 @@ class LatticeTape:
         return self.sec_f, self.sec_m
 
     def _solve(self, gamma):
-        """gamma = A^-1 rhs (solve_dense of the forward module on scratch copies, not taped) and, inside a tape, its
-        adjoint recorded (module docstring)."""
-        k, B, K, dev, inter = self.k, self.B, self.K, self.device, self._inter
+        """gamma = A^-1 rhs (the forward module's solve on scratch copies, not taped: :meth:`_dense_solve`) and,
+        inside a tape, its adjoint recorded (module docstring)."""
         wp.copy(self._A_work, self.A)  # scratch without adjoints: wp.copy records nothing
         wp.copy(self._rhs_work, self.rhs)
-        wp.launch(k.solve_dense, dim=B, inputs=[self._A_work, self._rhs_work, K, B, inter], outputs=[gamma, self.flags],
-                  device=dev, record_tape=False)  # fmt: skip
+        self._dense_solve(gamma, self.flags)
         tape = _active_tape()
         if tape is not None:
             tape.record_func(backward=functools.partial(self._solve_backward, gamma), arrays=[self.A, self.rhs, gamma])
+
+    def _dense_solve(self, out, flags):
+        """out = (scratch A)^-1 (scratch rhs), the scratch overwritten, by ``self.solver`` (not taped)."""
+        k, B, K, dev, inter = self.k, self.B, self.K, self.device, self._inter
+        A, rhs = self._A_work, self._rhs_work
+        if self.solver == "instance":
+            wp.launch(k.solve_dense, dim=B, inputs=[A, rhs, K, B, inter], outputs=[out, flags], device=dev,
+                      record_tape=False)  # fmt: skip
+            return
+        self._bad.zero_()
+        for col in range(K):  # warpmoth/core/uvlm.py VortexLattice._launch_columns
+            wp.launch(k.lu_pivot, dim=B, inputs=[A, rhs, col, K, B, inter, self._bad], device=dev, record_tape=False)
+            wp.launch(k.lu_eliminate, dim=(K, B), inputs=[A, rhs, col, K, B, inter, self._bad], device=dev,
+                      record_tape=False)  # fmt: skip
+        for col in range(K - 1, -1, -1):
+            wp.launch(k.lu_back_substitute, dim=(K, B), inputs=[A, rhs, col, K, B, inter, self._bad],
+                      outputs=[self._x], device=dev, record_tape=False)  # fmt: skip
+        wp.launch(k.lu_finish, dim=B, inputs=[self._x, K, self._bad], outputs=[out, flags], device=dev,
+                  record_tape=False)  # fmt: skip
 
     def _solve_backward(self, gamma):
         """lambda = A^-T Gbar; rhs_bar += lambda, A_bar -= lambda Gamma^T."""
@@ -208,8 +232,7 @@ class LatticeTape:
         wp.launch(k.transpose, dim=(B, K, K), inputs=[self.A, K, B, inter], outputs=[self._A_work], device=dev,
                   record_tape=False)  # fmt: skip
         wp.copy(self._rhs_work, gamma.grad)
-        wp.launch(k.solve_dense, dim=B, inputs=[self._A_work, self._rhs_work, K, B, inter],
-                  outputs=[self._lam, self._adj_flags], device=dev, record_tape=False)  # fmt: skip
+        self._dense_solve(self._lam, self._adj_flags)
         wp.launch(k.solve_adjoint, dim=(B, K, K), inputs=[self._lam, gamma, K, B, inter],
                   outputs=[self.A.grad, self.rhs.grad], device=dev, record_tape=False)  # fmt: skip
 
