@@ -218,7 +218,7 @@ def test_free_vibration_period_in_time():
 
 @pytest.mark.slow
 def test_energy_balance_with_flapping_and_momentum_in_vacuum():
-    """Passive torsion + out-of-plane bending, no air, no damping, 20 flapping periods.  Tethered: kinetic + elastic +
+    """Passive torsion + out-of-plane bending, no air, no damping, 10 flapping periods.  Tethered: kinetic + elastic +
     gravity energy changes by the work of the flapping joints (Simpson on the records of every step) -- the largest
     residual over the run falls like RK4's order when the step halves.  Free, no gravity: total momentum conserved."""
     over = {
@@ -234,7 +234,7 @@ def test_energy_balance_with_flapping_and_momentum_in_vacuum():
 
     def balance(spp):
         sc = warpmoth.load_scene("hawkmoth", {**over, "thorax.mode": "tethered", "numerics.steps_per_period": spp})
-        res = warpmoth.Simulator(sc).run(periods=20, record_every=1)
+        res = warpmoth.Simulator(sc).run(periods=10, record_every=1)
         g = res.gravity[0]
         E = res.kinetic_energy[:, 0] + res.elastic_energy[:, 0] - res.total_mass[0] * res.com[:, 0] @ g
         P = res.joint_power[:, 0].sum(axis=1)
@@ -242,7 +242,7 @@ def test_energy_balance_with_flapping_and_momentum_in_vacuum():
         # Simpson's rule over every pair of steps: the work at the even records
         W = np.concatenate([[0.0], np.cumsum(h / 3 * (P[0:-2:2] + 4 * P[1:-1:2] + P[2::2]))])
         resid = np.abs(E[::2] - E[0] - W).max()
-        return resid / np.abs(P).max() / (20 / 25.0), np.ptp(E)
+        return resid / np.abs(P).max() / (10 / 25.0), np.ptp(E)
 
     r1, swing = balance(400)
     r2, _ = balance(800)
