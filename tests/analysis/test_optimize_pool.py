@@ -122,10 +122,14 @@ def test_fd_pool_split_by_instances_under_uvlm_is_bitwise_and_names_a_killed_wor
         eng.close()
 
 
-def test_optimize_on_the_pool_interrupted_and_resumed_ends_with_the_in_process_files(tmp_path, monkeypatch):
+def test_optimize_on_the_pool_interrupted_and_resumed_ends_with_the_in_process_files(tmp_path, monkeypatch, request):
     """The whole optimisation with workers = 2 (one backward pass per worker), stopped by a SIGINT to this process
     during its third batched evaluation (the workers end with it), then resumed with workers = 2, ends with the
     optimize.json (but its wall time) and iterates.npz of the run with workers = 1, bitwise."""
+    # Python's Ctrl-C handler, whatever this process inherited (a job started in the background by a
+    # non-interactive shell ignores SIGINT, and the interrupt below would then never arrive)
+    old_handler = signal.signal(signal.SIGINT, signal.default_int_handler)
+    request.addfinalizer(lambda: signal.signal(signal.SIGINT, old_handler))
     spec = _spec(tmp_path)
     ref = run_optimize(spec, tmp_path / "ref", progress=False, workers=1)
     pools, real = [], op._Pool._wait
