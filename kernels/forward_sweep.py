@@ -427,7 +427,9 @@ def forward_sweep(S, grad: bool = False):
                     kinetic = kinetic + weight * half * wp.dot(eta, h)
                     p_stat = p_stat + weight * wp.dot(fs, eta)
                     p_rot = p_rot + weight * wp.dot(fr, eta)
-                    if wp.static(grad) or model.aero_model != 0:  # (uvlm: the added-mass split reads it)
+                    # the CUDA observation build leaves the constant inertias to the Lambda sweep's recomputation
+                    # (kernels/backward_sweep.py); M_add still under uvlm, whose added-mass split reads it
+                    if wp.static(STORE != 1) or model.aero_model != 0:
                         out.node_Ma[b, w, i] = Ma
                     out.node_Fav[b, w, i] = fav
                     out.node_aero[b, w, i] = fs + fr
@@ -443,7 +445,7 @@ def forward_sweep(S, grad: bool = False):
                     out.node_eta[b, w, i] = eta
                     out.node_zeta[b, w, i] = zeta
                     out.node_F[b, w, i] = Fbar
-                    if wp.static(grad):  # the fast builds' Lambda sweep recomputes M and M_add (node_inertias)
+                    if wp.static(STORE != 1):
                         out.node_M[b, w, i] = Mu
                 if wp.static(grad):
                     if stored == 0:  # the carried frame, for the next node

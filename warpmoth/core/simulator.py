@@ -304,7 +304,10 @@ class Simulator:
                   inputs=[self.model_data, mode, self.control.data, state.data, buf.sweep, self._prescribed],
                   outputs=[buf.observation])  # fmt: skip
         if internal_wrench:
-            wp.launch(self.backward_kernels.wing_internal_wrench, dim=(B, 2), device=dev,
+            bk = self.backward_kernels  # CUDA: the build that recomputes the inertias the observation did not store
+            general = self.control.engaged or self.model.passive
+            kernel = bk.wing_internal_wrench_recompute if self._split_sweep and not general else bk.wing_internal_wrench
+            wp.launch(kernel, dim=(B, 2), device=dev,
                       inputs=[self.model_data, self.control.data, state.data, buf.sweep, buf.observation],
                       outputs=[buf.internal_wrench])  # fmt: skip
 
