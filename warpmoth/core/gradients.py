@@ -515,14 +515,7 @@ class GradientEngine:
 
     def backward(self, fw: _Forward, seeds: dict[str, np.ndarray]):
         """Adjoints of the Model and Control arrays for the sums' seeds (host arrays by field)."""
-        npd = self.sim.np_dtype
-        for f in SUM_FIELDS:
-            g = getattr(self.sums, f).grad
-            g.assign(np.asarray(seeds.get(f, np.zeros(self.batch)), dtype=npd))
-        _zero_grads(self.model_data)
-        _zero_grads(self.control)
-        for a in _arrays(self.adj):
-            a.zero_()
+        self._seed(seeds)
         nsteps, k, rec = fw.nsteps, fw.k, fw.rec
         nseg = -(-nsteps // k)
         step_grads = [a.grad for t in self._taped for a in _arrays(t) if a.grad is not None]
@@ -555,6 +548,21 @@ class GradientEngine:
             if 0 in rec:
                 self._observe(self.x_in, rec[0])
         tape.backward()
+        return self._parameter_adjoints()
+
+    def _seed(self, seeds: dict[str, np.ndarray]):
+        """Start of a backward pass: the sums' adjoints set to the seeds (host arrays by field), the Model, Control
+        and carried-state adjoints zeroed."""
+        npd = self.sim.np_dtype
+        for f in SUM_FIELDS:
+            getattr(self.sums, f).grad.assign(np.asarray(seeds.get(f, np.zeros(self.batch)), dtype=npd))
+        _zero_grads(self.model_data)
+        _zero_grads(self.control)
+        for a in _arrays(self.adj):
+            a.zero_()
+
+    def _parameter_adjoints(self) -> dict:
+        """End of a backward pass: host copies of the Model and Control arrays' adjoints, by (struct, field)."""
         grads = {}
         for name, var in self.model_data._cls.vars.items():
             a = getattr(self.model_data, name)

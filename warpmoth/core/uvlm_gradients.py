@@ -40,7 +40,6 @@ from warpmoth.core.gradients import (
     _Forward,
     _ReusedAdjointTape,
     _set_grads,
-    _zero_grads,
 )
 from warpmoth.core.scene import ELASTIC_STRAINS
 from warpmoth.core.uvlm import LAMB_OSEEN_ALPHA, UVLMState, dgamma_dt_weights, mean_chord, smallest_panel_size
@@ -515,13 +514,7 @@ class UVLMGradientEngine(GradientEngine):
     def backward(self, fw: _Forward, seeds: dict[str, np.ndarray]):
         """GradientEngine.backward with the lattice: the last record's tape, then the steps backwards (each with the
         lattice and the record of its start state), then the initial state's tape."""
-        npd = self.sim.np_dtype
-        for f in SUM_FIELDS:
-            getattr(self.sums, f).grad.assign(np.asarray(seeds.get(f, np.zeros(self.batch)), dtype=npd))
-        _zero_grads(self.model_data)
-        _zero_grads(self.control)
-        for a in _arrays(self.adj):
-            a.zero_()
+        self._seed(seeds)
         for f in LATTICE_STATE_FIELDS:
             getattr(self.L_adj, f).zero_()
         self.lat.zero_core_grads()
@@ -547,14 +540,7 @@ class UVLMGradientEngine(GradientEngine):
         with tape:
             self._initial(self.x_in)
         tape.backward()
-        grads = {}
-        for name, var in self.model_data._cls.vars.items():
-            a = getattr(self.model_data, name)
-            if isinstance(var.type, wp.array) and a.grad is not None:
-                grads[("model", name)] = a.grad.numpy().copy()
-        for name in ("base", "target", "p0"):
-            grads[("control", name)] = getattr(self.control, name).grad.numpy().astype(np.float64)
-        return grads
+        return self._parameter_adjoints()
 
 
 ENGINES["uvlm"] = UVLMGradientEngine  # GradientEngine(sim) of a Simulator under aerodynamics.model = "uvlm"
