@@ -154,9 +154,8 @@ class Simulator:
         """The imposed-strain forward sweep (kernels/forward_sweep.py); passive strains use the modal state of ``st``
         and the modal accelerations ``self._qdd`` (set by the observation's modal solve)."""
         c = control or self.control
-        general = c.engaged or self.model.passive  # compile-time variants of one kernel source
         fk = self.forward_kernels
-        if general:
+        if self._general_sweep(c):
             kernel = fk.wing_forward_sweep_general
         elif self._split_sweep:
             kernel = fk.wing_forward_sweep_store if store_nodes else fk.wing_forward_sweep_stage
@@ -164,6 +163,11 @@ class Simulator:
             kernel = fk.wing_forward_sweep
         wp.launch(kernel, dim=(self.model.batch, 2), device=self.device,
                   inputs=[self.model_data, int(store_nodes), c.data, st.data, self._qdd], outputs=[sweep])  # fmt: skip
+
+    def _general_sweep(self, control) -> bool:
+        """Whether the sweeps of ``control`` use the general builds (control input engaged, passive wings) rather
+        than the fast path's (compile-time variants of one kernel source)."""
+        return control.engaged or self.model.passive
 
     def _stage_sweep(
         self, st: State, sweep, shift=None, shift_scale: float = 0.0, gamma: float = 0.0, control=None, mass=False
@@ -305,8 +309,8 @@ class Simulator:
                   outputs=[buf.observation])  # fmt: skip
         if internal_wrench:
             bk = self.backward_kernels  # CUDA: the build that recomputes the inertias the observation did not store
-            general = self.control.engaged or self.model.passive
-            kernel = bk.wing_internal_wrench_recompute if self._split_sweep and not general else bk.wing_internal_wrench
+            fast = self._split_sweep and not self._general_sweep(self.control)
+            kernel = bk.wing_internal_wrench_recompute if fast else bk.wing_internal_wrench
             wp.launch(kernel, dim=(B, 2), device=dev,
                       inputs=[self.model_data, self.control.data, state.data, buf.sweep, buf.observation],
                       outputs=[buf.internal_wrench])  # fmt: skip
