@@ -6,7 +6,8 @@
 For each batch: a hawkmoth Simulator (random designs), warmed up; then, inside ``wp.timing_begin(TIMING_KERNEL)``
 / ``wp.timing_end()`` (CUDA: CUPTI kernel activity; the device's own execution time of each launch), ``reps`` plain
 launches of one RK4 step (``Simulator.step``) and of one scan observation (``observe_on_device`` with the internal
-wrench, then ``MetricAccumulator.add``: what ``run_metrics`` does at every record).  Prints, per kernel, the mean
+wrench, then ``MetricAccumulator.add``; and the metrics observation, ``metrics_only``: what ``run_metrics`` does at
+every record).  Prints, per kernel, the mean
 device time per call, and the sums per step and per observation; then the wall time per step of graph-replayed step
 pairs (``advance``) and of ``run_metrics`` (one observation per step), so that the gap between device time and wall
 time (launch latency, host work) is on the same line.  On the CPU only the wall times are measured.
@@ -64,9 +65,13 @@ def profile(B, device, precision, nodes, mode, reps):
         sim.observe_on_device(a, internal_wrench=True)
         acc.add(a, 1.0)
 
+    def observe_metrics():  # what run_metrics observes (CUDA: the metrics path, Simulator._metrics_observation)
+        sim.observe_on_device(a, internal_wrench=True, metrics_only=True)
+        acc.add(a, 1.0)
+
     out = {"batch": B, "device": device, "precision": precision, "nodes": nodes, "mode": mode}
     if wp.get_device(device).is_cuda:
-        for what, fn in (("step", step), ("observation", observe)):
+        for what, fn in (("step", step), ("observation", observe), ("metrics_observation", observe_metrics)):
             step()  # the kernels' first launches before timing
             observe()
             kt = kernel_times(fn, reps, device)
@@ -75,6 +80,7 @@ def profile(B, device, precision, nodes, mode, reps):
             out[f"{what}_launches"] = sum(c for c, _ in kt.values())
     out["step_wall_s_plain"] = wall_per_call(step, reps, device)
     out["observation_wall_s_plain"] = wall_per_call(observe, reps, device)
+    out["metrics_observation_wall_s_plain"] = wall_per_call(observe_metrics, reps, device)
     n = max(2, 2 * (reps // 2))
     out["step_wall_s_graph"] = wall_per_call(lambda: sim.advance(a, n), 3, device) / n
     sim.run_metrics(periods=0.05)  # warm-up of the run loop
@@ -102,14 +108,15 @@ def main():
         r = profile(B, args.device, args.precision, args.nodes, args.mode, args.reps)
         rows.append(r)
         print(f"B = {B} ({args.device}, {args.precision}, N = {args.nodes}, {args.mode})")
-        for what in ("step", "observation"):
+        for what in ("step", "observation", "metrics_observation"):
             if f"{what}_kernels" in r:
                 print(f"  {what}: {r[f'{what}_launches']:.0f} launches, device {r[f'{what}_device_s'] * 1e6:.1f} us")
                 for k, v in sorted(r[f"{what}_kernels"].items(), key=lambda kv: -kv[1]["device_s"]):
                     print(f"    {k:48s} x{v['calls']:.0f}  {v['device_s'] * 1e6:10.1f} us")
         print(f"  wall per step: plain {r['step_wall_s_plain'] * 1e6:.1f} us, "
               f"graph {r['step_wall_s_graph'] * 1e6:.1f} us;"
-              f" observation plain {r['observation_wall_s_plain'] * 1e6:.1f} us; run_metrics "
+              f" observation plain {r['observation_wall_s_plain'] * 1e6:.1f} us, metrics observation"
+              f" {r['metrics_observation_wall_s_plain'] * 1e6:.1f} us; run_metrics "
               f"{r['run_metrics_wall_s_per_step'] * 1e6:.1f} us a step ({B / r['run_metrics_wall_s_per_step']:.4g}"
               f" moth-steps/s, graph {B / r['step_wall_s_graph']:.4g})", flush=True)
     if args.out:

@@ -57,16 +57,12 @@ def backward_sweep(S, grad: bool = False):
     D = device_types(S)
     Model, ThoraxState = D.Model, D.ThoraxState
     SweepOutput, Observation, InternalWrench = D.SweepOutput, D.Observation, D.InternalWrench
-    vec3, vec6, mat66 = sp.vec3, sp.vec6, sp.mat66
+    vec3, vec6 = sp.vec3, sp.vec6
     zero = S(0.0)
     one = S(1.0)
     half = S(0.5)
 
-    @wp.func
-    def inertial_minus_external(M: mat66, Ma: mat66, eta: vec6, etadot: vec6, F: vec6) -> vec6:
-        """M eta_dot - ad*_eta(M_s eta) - F_bar: the source of (20) per unit length (M = M_s + M_add; the added mass's
-        velocity part is inside F_bar)."""
-        return M * etadot - sp.coad(eta, (M - Ma) * eta) - F
+    inertial_minus_external = forward_sweep(S).inertial_minus_external  # the source of (20) (one definition)
 
     @wp.func
     def rest_strain_power(
@@ -181,6 +177,7 @@ def backward_sweep(S, grad: bool = False):
             Rn = R_tip
             pn = p_tip
             p_strain = zero  # Lambda(l) = 0
+            pk = vec3(zero, zero, zero)  # the maxima of the torsion and bending torques over the span (Lambda(l) = 0)
             for k in range(last):
                 i = last - 1 - k
                 if wp.static(grad):  # the carried values of node i + 1, reloaded (forward_sweep's factory doc)
@@ -208,6 +205,8 @@ def backward_sweep(S, grad: bool = False):
                 pT = Rt * (pn - pi)
                 lam = sp.wrench_to_parent(RT, pT, lam + half * dX * f_next) + half * dX * f_i
                 Lam[b, w, i] = lam
+                if wp.static(not grad):  # diagnostics (the scan metrics' maxima), not differentiated
+                    pk = sp.peak_torques(pk, lam)
                 wt = dX
                 if i == 0:
                     wt = half * dX
@@ -250,6 +249,8 @@ def backward_sweep(S, grad: bool = False):
                 )
             out.power_strain[b, w] = p_strain
             out.power_pitch[b, w] = lam[3] * sweep.pitch_rate[b, w]
+            if wp.static(not grad):
+                out.peak[b, w] = pk
 
         return wp.kernel(wing_internal_wrench, module=module)
 

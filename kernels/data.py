@@ -263,6 +263,7 @@ def device_types(S):
             "power_added_mass": a2(dtype=S),  # power of the added-mass force on the wing
             "power_strain": a2(dtype=S),  # actuation power of the strain field (imposed + passive rest strains)
             "power_pitch": a2(dtype=S),  # actuation power of the root pitch
+            "peak": a2(dtype=vec3),  # max over the nodes of |Lambda_s|, |Lambda_n|, |Lambda_a| (torsion, bendings)
         },
     )
     MetricSums = _struct(

@@ -47,6 +47,7 @@ def forward_sweep(S, grad: bool = False):
     ctl = control_kernels(S)  # control input (kernels/control.py)
     D = device_types(S)
     Model, ThoraxState, SweepOutput, HarmonicLaw = D.Model, D.ThoraxState, D.SweepOutput, D.HarmonicLaw
+    Observation, InternalWrench = D.Observation, D.InternalWrench
     CHORD_ELLIPTIC = int(ChordShape.ELLIPTIC)
     PROFILE_NONE, PROFILE_EXP, PROFILE_UNIFORM = int(Profile.NONE), int(Profile.EXP_SATURATING), int(Profile.UNIFORM)
     vec3, vec6, mat33, mat66 = sp.vec3, sp.vec6, sp.mat33, sp.mat66
@@ -181,6 +182,12 @@ def forward_sweep(S, grad: bool = False):
         return Ms, Ma, Fbar, fs, fr, fav, m_u, ms_u, w_l
 
     @wp.func
+    def inertial_minus_external(M: mat66, Ma: mat66, eta: vec6, etadot: vec6, F: vec6) -> vec6:
+        """M eta_dot - ad*_eta(M_s eta) - F_bar: the source of the internal wrench's balance (20) per unit length
+        (M = M_s + M_add; the added mass's velocity part is inside F_bar; kernels/backward_sweep.py)."""
+        return M * etadot - sp.coad(eta, (M - Ma) * eta) - F
+
+    @wp.func
     def wing_mount(w: int, beta: S) -> mat33:
         """Fixed rotation thorax -> wing frame at r = 0: columns (s, n, a); right: (-y, x, z), left: (y, x, -z),
         tilted by beta about y."""
@@ -238,14 +245,33 @@ def forward_sweep(S, grad: bool = False):
         Ma = aero.added_mass(aero_terms, rho, c, side)
         return Ms + Ma, Ma
 
-    def make_sweep_kernel(general: bool, module, store: int = -1):
+    def make_sweep_kernel(general: bool, module, store: int = -1, name: str | None = None, **options):
         """The forward-sweep kernel, builds of one source: ``general`` = with the control input
         (kernels/control.py) and the modal segments of passive strains; otherwise the scene's laws and imposed strains
         only (the fast path: fewer registers; compile-time branches, wp.static).  ``store``: -1, the launch's
         ``store_nodes`` decides (one kernel for the stages and the observations: the CPU); 0 or 1, fixed at compile
         time, the argument ignored (CUDA: the stages' kernel then carries no observation code: on one H200 at
         B = 65536, N = 32, float32 the four stage sweeps of a step take 1125 us against 1444 us for the runtime
-        build, and the forward path runs 5.76e7 moth-steps/s against 4.71e7 before; bench/RESULTS.md session 7)."""
+        build, and the forward path runs 5.76e7 moth-steps/s against 4.71e7 before; bench/RESULTS.md session 7).
+
+        The two passes of the metrics observation (CUDA, the fast path: :func:`run_metrics
+        <warpmoth.core.runner.run_metrics>`, which wants the metric sums, never the node fields):
+        ``store = 2``, the per-wing sums of the observation sweep without the node storage; ``store = 3``, after
+        ``observe`` gave eta_dot_j and F_j (``obs``), the sweep once more, writing the internal wrench's per-wing
+        outputs (``lam_out``: root, added mass, powers, the span maxima of the torques; not the field) from the prefix
+        identity below instead of reading node storage back in a tip -> root sweep.
+
+        Prefix identity.  The tip -> root trapezoidal recursion of kernels/backward_sweep.py,
+        Lambda_last = 0, Lambda_i = T_i*(Lambda_i+1 + h f_i+1) + h f_i (h = dX/2, f = the source of (20), T_i the pose
+        of node i+1 in node i), unrolls in frame j (W_i = Ad*_{g_i^-1} Lambda_i, F_k = Ad*_{g_k^-1} f_k) to
+        W_i = h F_i + sum_{k>i} w'_k F_k (w' = dX inside, h at the tip), i.e. with the trapezoid weights w_k,
+        W_0 = sum_k w_k F_k = M_j eta_dot_j + B_j = F_j (eq 22, ``observe``'s reaction wrench) and, for 0 < i < last,
+        W_i = F_j - sum_{k<i} w_k F_k - h F_i: the field from the root, one pass root -> tip with the pose of each
+        node in hand (the same transports as the recursion's, composed differently: equal to round-off, not bitwise;
+        tests/kernels/test_metrics_observation.py).
+
+        ``options``: wp.kernel's (launch_bounds, cuda_max_registers: bench/register_probe.py).
+        """
         GENERAL = general
         STORE = store
 
@@ -254,11 +280,14 @@ def forward_sweep(S, grad: bool = False):
             model: Model,
             store_nodes: int,
             control: ctl.ControlState,
-            # state in (and, for passive wings, the modal accelerations [B, 2, NQ] from the modal solve)
+            # state in (and, for passive wings, the modal accelerations [B, 2, NQ] from the modal solve; the
+            # observation, read by the metrics pass store = 3 only: eta_dot_j, F_j)
             state: ThoraxState,
             modal_acc: wp.array3d(dtype=S),
-            # outputs
+            obs: Observation,
+            # outputs (lam_out: written by the metrics pass store = 3 only)
             out: SweepOutput,
+            lam_out: InternalWrench,
         ):
             """Eqs (1)-(4), (17)-(19), (24)-(26) for one wing; transports M_j and F_j-terms to the thorax for (11)-(12).
             Passive strain components take their segment integrals from the modal state (strain_modes.py) with the given
@@ -268,8 +297,10 @@ def forward_sweep(S, grad: bool = False):
             stored = store_nodes
             if wp.static(STORE == 0):
                 stored = 0
-            if wp.static(STORE == 1):
+            if wp.static(STORE == 1 or STORE == 2):
                 stored = 1
+            if wp.static(STORE == 3):
+                stored = 0
             t = state.t[b]
             n_nodes = model.nodes
             kind_x = model.torsion_profile
@@ -347,6 +378,15 @@ def forward_sweep(S, grad: bool = False):
             speed2 = (
                 zero  # max over the nodes of |V|^2 and |Omega|^2 (divergence check of every mode, tethered included)
             )
+            if wp.static(STORE == 3):  # the metrics pass (the factory's doc: prefix identity)
+                edj = obs.joint_acceleration[b, w]
+                F_j = obs.reaction_wrench[b, w]
+                prefix = vec6()  # sum_{k<i} w_k F_k
+                F_add = vec6()
+                p_add = zero
+                p_strain = zero
+                peak = vec3(zero, zero, zero)
+                lam_0 = vec6()
             for i in range(n_nodes):
                 x = S(float(i)) * dX
                 if wp.static(grad):  # the carried frame of node i - 1, from the node storage (see the factory's doc)
@@ -414,6 +454,26 @@ def forward_sweep(S, grad: bool = False):
                     fs = model.section_wrench[b, w, i]
                     Fbar = Fbar + fs
                 Mu = Ms + Ma  # structural + added mass (its eta_dot part enters M_j; its velocity part is in F-bar)
+                if wp.static(STORE == 3):
+                    ed = sp.twist_to_child(GR, Gp, edj) + zeta  # eta_dot at the node (17-19)
+                    Fk = sp.wrench_to_parent(GR, Gp, inertial_minus_external(Mu, Ma, eta, ed, Fbar))
+                    lam = vec6()  # Lambda(l) = 0 (23)
+                    if i == 0:
+                        lam = sp.wrench_to_child(GR, Gp, F_j)
+                        lam_0 = lam
+                    elif i < n_nodes - 1:
+                        lam = sp.wrench_to_child(GR, Gp, F_j - prefix - half * dX * Fk)
+                    prefix = prefix + weight * Fk
+                    fa = aero.added_mass_force(Ma, ed, fav)
+                    F_add = F_add + weight * sp.wrench_to_parent(GR, Gp, fa)
+                    p_add = p_add + weight * wp.dot(fa, eta)
+                    xidot = vec3(
+                        profile_value(kind_x, ax1, ax2, x) * hx[1],
+                        profile_value(kind_y, ay1, ay2, x) * hy[1],
+                        profile_value(kind_z, az1, az2, x) * hz[1],
+                    )
+                    p_strain = p_strain + weight * wp.dot(sp.ang(lam), xidot)  # int Lambda K_dot (imposed strains)
+                    peak = sp.peak_torques(peak, lam)
                 Mj = Mj + weight * sp.congruence_pose(GR, Gp, Mu)
                 # F_gyr,j - F_ext,j accumulated together (26) - (25): one transport per node
                 Bsum = Bsum + weight * sp.wrench_to_parent(GR, Gp, Mu * zeta - sp.coad(eta, Ms * eta) - Fbar)
@@ -427,26 +487,27 @@ def forward_sweep(S, grad: bool = False):
                     kinetic = kinetic + weight * half * wp.dot(eta, h)
                     p_stat = p_stat + weight * wp.dot(fs, eta)
                     p_rot = p_rot + weight * wp.dot(fr, eta)
-                    # the CUDA observation build leaves the constant inertias to the Lambda sweep's recomputation
-                    # (kernels/backward_sweep.py); M_add still under uvlm, whose added-mass split reads it
-                    if wp.static(STORE != 1) or model.aero_model != 0:
-                        out.node_Ma[b, w, i] = Ma
-                    out.node_Fav[b, w, i] = fav
-                    out.node_aero[b, w, i] = fs + fr
-                    out.node_strain_rate[b, w, i] = vec3(
-                        profile_value(kind_x, ax1, ax2, x) * hx[1],
-                        profile_value(kind_y, ay1, ay2, x) * hy[1],
-                        profile_value(kind_z, az1, az2, x) * hz[1],
-                    )
                     mass = mass + weight * m_u
                     first = first + weight * (m_u * Gp + GR * ms_u)
-                    out.node_R[b, w, i] = GR
-                    out.node_p[b, w, i] = Gp
-                    out.node_eta[b, w, i] = eta
-                    out.node_zeta[b, w, i] = zeta
-                    out.node_F[b, w, i] = Fbar
-                    if wp.static(STORE != 1):
-                        out.node_M[b, w, i] = Mu
+                    if wp.static(STORE != 2):  # the node storage (not the metrics observation's sums-only pass)
+                        # the CUDA observation build leaves the constant inertias to the Lambda sweep's recomputation
+                        # (kernels/backward_sweep.py); M_add still under uvlm, whose added-mass split reads it
+                        if wp.static(STORE != 1) or model.aero_model != 0:
+                            out.node_Ma[b, w, i] = Ma
+                        out.node_Fav[b, w, i] = fav
+                        out.node_aero[b, w, i] = fs + fr
+                        out.node_strain_rate[b, w, i] = vec3(
+                            profile_value(kind_x, ax1, ax2, x) * hx[1],
+                            profile_value(kind_y, ay1, ay2, x) * hy[1],
+                            profile_value(kind_z, az1, az2, x) * hz[1],
+                        )
+                        out.node_R[b, w, i] = GR
+                        out.node_p[b, w, i] = Gp
+                        out.node_eta[b, w, i] = eta
+                        out.node_zeta[b, w, i] = zeta
+                        out.node_F[b, w, i] = Fbar
+                        if wp.static(STORE != 1):
+                            out.node_M[b, w, i] = Mu
                 if wp.static(grad):
                     if stored == 0:  # the carried frame, for the next node
                         out.node_R[b, w, i] = GR
@@ -468,6 +529,14 @@ def forward_sweep(S, grad: bool = False):
                     Hfj = out.carry_fluid_impulse[b, w]
                     first = out.carry_first[b, w]
                     mass = out.mass[b, w]
+            if wp.static(STORE == 3):  # the metrics pass: the internal wrench's outputs only
+                lam_out.root[b, w] = F_j  # Lambda(0) in frame j (the identity's W_0)
+                lam_out.added_mass_wrench[b, w] = F_add
+                lam_out.power_added_mass[b, w] = p_add
+                lam_out.power_strain[b, w] = p_strain
+                lam_out.power_pitch[b, w] = lam_0[3] * pl[1]
+                lam_out.peak[b, w] = peak
+                return
             # --- transport to the thorax frame, eqs (11)-(12)
             out.M_plus[b, w] = sp.congruence_pose(R_oj, P_oj, Mj)
             out.node_speed_sq_max[b, w] = speed2
@@ -487,7 +556,7 @@ def forward_sweep(S, grad: bool = False):
                 out.power_rotational[b, w] = p_rot
                 out.pitch_rate[b, w] = pl[1]
 
-        return wp.kernel(wing_forward_sweep, module=module)
+        return wp.kernel(wing_forward_sweep, module=module, name=name, **options)
 
     if grad:  # the differentiable build: the general variant only (the control input carries law gradients)
         wing_forward_sweep = wing_forward_sweep_general = make_sweep_kernel(True, MOD)
@@ -498,14 +567,23 @@ def forward_sweep(S, grad: bool = False):
         # (loaded instead of the "sweep" module on CUDA devices: kernels/spatial.py path_parts)
         wing_forward_sweep_stage = make_sweep_kernel(False, kernel_module(S, "sweep_stage"), 0)
         wing_forward_sweep_store = make_sweep_kernel(False, kernel_module(S, "sweep_store"), 1)
+        # CUDA, run_metrics: the metrics observation's two passes (the factory's doc), compiled on first use
+        metrics_module = kernel_module(S, "sweep_metrics")
+        wing_forward_sweep_sums = make_sweep_kernel(False, metrics_module, 2, "wing_forward_sweep_sums")
+        wing_internal_wrench_prefix = make_sweep_kernel(False, metrics_module, 3, "wing_internal_wrench_prefix")
 
     if grad:
         wing_forward_sweep_stage = wing_forward_sweep_store = wing_forward_sweep
+        wing_forward_sweep_sums = wing_internal_wrench_prefix = None
     ns = types.SimpleNamespace(
         wing_forward_sweep=wing_forward_sweep,
         wing_forward_sweep_stage=wing_forward_sweep_stage,
         wing_forward_sweep_store=wing_forward_sweep_store,
         wing_forward_sweep_general=wing_forward_sweep_general,
+        wing_forward_sweep_sums=wing_forward_sweep_sums,
+        wing_internal_wrench_prefix=wing_internal_wrench_prefix,
+        inertial_minus_external=inertial_minus_external,
+        make_sweep_kernel=make_sweep_kernel,  # (bench/register_probe.py: builds with wp.kernel options)
         joint_pose=joint_pose,
         chord=chord,
         section_inertia=section_inertia,

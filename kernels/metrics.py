@@ -32,14 +32,7 @@ def metrics(S):
         D.MetricSums,
     )
 
-    @wp.func
-    def max_keep_nonfinite(a: S, x: S) -> S:
-        """max(a, x) that keeps a NaN or inf of either argument (wp.max drops NaN: a NaN design would report 0)."""
-        if not wp.isfinite(a):
-            return a
-        if not wp.isfinite(x):
-            return x
-        return wp.max(a, x)
+    max_keep_nonfinite = sp.max_keep_nonfinite
 
     @wp.func
     def add_wing_terms(
@@ -107,11 +100,10 @@ def metrics(S):
                 sweep.aero_rotational[b, w], lam.added_mass_wrench[b, w], M,
             )  # fmt: skip
             tau = max_keep_nonfinite(tau, wp.abs(obs.joint_torque[b, w]))
-            for i in range(model.nodes):
-                L6 = lam.field[b, w, i]
-                lam_s = max_keep_nonfinite(lam_s, wp.abs(L6[3]))
-                lam_n = max_keep_nonfinite(lam_n, wp.abs(L6[4]))
-                lam_a = max_keep_nonfinite(lam_a, wp.abs(L6[5]))
+            pk = lam.peak[b, w]  # the wing's maxima over the span (the Lambda sweeps)
+            lam_s = max_keep_nonfinite(lam_s, pk[0])
+            lam_n = max_keep_nonfinite(lam_n, pk[1])
+            lam_a = max_keep_nonfinite(lam_a, pk[2])
         acc.weight[b] = acc.weight[b] + weight
         acc.lift[b] = acc.lift[b] + weight * F[2]
         acc.force_x[b] = acc.force_x[b] + weight * F[0]

@@ -23,7 +23,7 @@ MODULE_PARTS = ("sweep", "thorax", "thorax_observe", "observe")
 # modules of other paths, compiled only by a scene whose path uses them (see :func:`path_parts`), else on first launch:
 # the general sweep (control input, passive wings), thorax_dynamics.py's ROS2 step and modal solve (passive wings,
 # numerics.integrator = "ros2"), modal_<mx>_<my>_<mz>[_ctl] (kernels/generalized_dynamics.py)
-OTHER_PARTS = ("sweep_general", "thorax_modal", "sweep_stage", "sweep_store")
+OTHER_PARTS = ("sweep_general", "thorax_modal", "sweep_stage", "sweep_store", "sweep_metrics")
 
 
 def kernel_module(S, part: str, grad: bool = False):
@@ -187,6 +187,25 @@ def spatial(S):
         """Ad*_g F = Ad_g^T F: parent wrench -> child frame (appendix)."""
         Rt = wp.transpose(R)
         return join(Rt * lin(F), Rt * (ang(F) - wp.cross(p, lin(F))))
+
+    @wp.func
+    def max_keep_nonfinite(a: S, x: S) -> S:
+        """max(a, x) that keeps a NaN or inf of either argument (wp.max drops NaN: a NaN design would report 0)."""
+        if not wp.isfinite(a):
+            return a
+        if not wp.isfinite(x):
+            return x
+        return wp.max(a, x)
+
+    @wp.func
+    def peak_torques(pk: vec3, lam: vec6) -> vec3:
+        """Running maxima (max_keep_nonfinite) of |Lambda_s|, |Lambda_n|, |Lambda_a|: the torsion and bending torques
+        (the angular part of an internal wrench Lambda, node axes s, n, a)."""
+        return vec3(
+            max_keep_nonfinite(pk[0], wp.abs(lam[3])),
+            max_keep_nonfinite(pk[1], wp.abs(lam[4])),
+            max_keep_nonfinite(pk[2], wp.abs(lam[5])),
+        )
 
     @wp.func
     def wrench_to_parent(R: mat33, p: vec3, F: vec6) -> vec6:

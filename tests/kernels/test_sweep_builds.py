@@ -21,8 +21,10 @@ def test_static_stage_and_store_builds_equal_the_runtime_build(device):
         outs = []
         for kernel, arg in ((fk.wing_forward_sweep, store), (static, 1 - store)):  # the static build ignores arg
             out = allocate(sim.structs.SweepOutput, sim.device, 3, sim.model.nodes, **sim._modal_shapes)
+            buf = sim.observation_buffers  # the metrics pass's arguments (unused by these builds)
             wp.launch(kernel, dim=(3, 2), device=sim.device,
-                      inputs=[sim.model_data, arg, sim.control.data, a.data, sim._qdd], outputs=[out])  # fmt: skip
+                      inputs=[sim.model_data, arg, sim.control.data, a.data, sim._qdd, buf.observation],
+                      outputs=[out, buf.internal_wrench])  # fmt: skip
             outs.append(struct_numpy(out))
         runtime, fixed = outs
         for name in runtime:
@@ -51,7 +53,8 @@ def test_recomputing_lambda_sweep_equals_the_reading_one(device):
         obs = allocate(sim.structs.Observation, sim.device, 3)
         iw = allocate(sim.structs.InternalWrench, sim.device, 3, sim.model.nodes)
         wp.launch(fwd, dim=(3, 2), device=sim.device,
-                  inputs=[sim.model_data, 1, sim.control.data, a.data, sim._qdd], outputs=[sweep])  # fmt: skip
+                  inputs=[sim.model_data, 1, sim.control.data, a.data, sim._qdd, obs],
+                  outputs=[sweep, iw])  # fmt: skip
         wp.launch(sim.thorax_kernels.observe, dim=3, device=sim.device,
                   inputs=[sim.model_data, int(sim.model.mode), sim.control.data, a.data, sweep, sim._prescribed],
                   outputs=[obs])  # fmt: skip

@@ -389,8 +389,10 @@ class GradientEngine:
     # ------------------------------------------------------------------ launches
     def _sweep(self, x, out, store_nodes: int, qdd=None):
         qdd = qdd if qdd is not None else self.qdd
+        buf = self.sim.observation_buffers  # the metrics pass's arguments (not read or written by this build)
         wp.launch(self.forward_kernels.wing_forward_sweep, dim=(self.batch, 2), device=self.device,
-                  inputs=[self.model_data, store_nodes, self.control, x, qdd], outputs=[out])  # fmt: skip
+                  inputs=[self.model_data, store_nodes, self.control, x, qdd, buf.observation],
+                  outputs=[out, buf.internal_wrench])  # fmt: skip
 
     def _stage_sweep(self, x, out):
         """The sweep of an RK4 stage: the forward sweep, or for passive wings the modal sweep (generalized

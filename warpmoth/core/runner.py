@@ -369,7 +369,7 @@ class RecordPairGraphs:
             for _ in range(d):
                 sim.step(cur, other)
                 cur, other = other, cur
-            sim.observe_on_device(cur, internal_wrench=True)
+            sim.observe_on_device(cur, internal_wrench=True, metrics_only=True)
             self.acc.add(cur, weight)
         assert cur is x  # 2 d steps: back at the state
 
@@ -443,7 +443,7 @@ def run_metrics(
         else:
             sim.advance(a, int(rec_steps[k]) - step, use_graph=use_graph)
             step = int(rec_steps[k])
-            sim.observe_on_device(a, internal_wrench=True)
+            sim.observe_on_device(a, internal_wrench=True, metrics_only=True)
             acc.add(a, w[k])
         if progress is not None:
             progress(step, nsteps)

@@ -94,6 +94,7 @@ class Simulator:
         metric_kernels(S)  # built before the load: a kernel added to a loaded module would recompile all of it
         extra = [self.modal_kernels.module] if self.model.passive else []
         self._split_sweep = wp.get_device(dev).is_cuda  # CUDA: the stage and observation sweeps are two builds
+        self._metrics_pass = self._split_sweep  # CUDA: run_metrics observes by the metrics path (_metrics_observation)
         load_kernels(S, dev, extra=extra,
                      parts=path_parts(self.model.passive, scene["numerics.integrator"], self._split_sweep))
         self.model_data = self.model.device(S, dev)  # kernels/data.py Model: one named array per parameter
@@ -150,19 +151,24 @@ class Simulator:
         return st
 
     # ------------------------------------------------------------------ step
-    def _launch_sweep(self, st: State, sweep, store_nodes: bool = False, control=None):
+    def _launch_sweep(self, st: State, sweep, store_nodes: bool = False, control=None, kernel=None):
         """The imposed-strain forward sweep (kernels/forward_sweep.py); passive strains use the modal state of ``st``
-        and the modal accelerations ``self._qdd`` (set by the observation's modal solve)."""
+        and the modal accelerations ``self._qdd`` (set by the observation's modal solve).  ``kernel``: one of the
+        fast path's builds chosen by the caller (the metrics observation's)."""
         c = control or self.control
         fk = self.forward_kernels
-        if self._general_sweep(c):
+        if kernel is not None:
+            pass
+        elif self._general_sweep(c):
             kernel = fk.wing_forward_sweep_general
         elif self._split_sweep:
             kernel = fk.wing_forward_sweep_store if store_nodes else fk.wing_forward_sweep_stage
         else:
             kernel = fk.wing_forward_sweep
+        buf = self.observation_buffers  # read / written by the metrics observation's second pass only
         wp.launch(kernel, dim=(self.model.batch, 2), device=self.device,
-                  inputs=[self.model_data, int(store_nodes), c.data, st.data, self._qdd], outputs=[sweep])  # fmt: skip
+                  inputs=[self.model_data, int(store_nodes), c.data, st.data, self._qdd, buf.observation],
+                  outputs=[sweep, buf.internal_wrench])  # fmt: skip
 
     def _general_sweep(self, control) -> bool:
         """Whether the sweeps of ``control`` use the general builds (control input engaged, passive wings) rather
@@ -284,10 +290,33 @@ class Simulator:
         return self._gradient_engine.gradients(metric, params, periods, record_every, checkpoint_every)
 
     # ------------------------------------------------------------------ observation
-    def observe_on_device(self, state: State, internal_wrench: bool, prescribed_acceleration=None):
+    def _metrics_observation(self, internal_wrench: bool, metrics_only: bool, prescribed) -> bool:
+        """Whether an observation takes the metrics path: the per-wing sums, ``observe``, and the internal wrench's
+        per-wing outputs from the root (kernels/forward_sweep.py make_sweep_kernel, store = 2 and 3) instead of the
+        node storage and the tip -> root Lambda sweep.  For :func:`run_metrics <warpmoth.core.runner.run_metrics>`
+        (``metrics_only``: the scan metrics, never the node fields) on the fast path with the quasi-steady loads, by
+        default on CUDA: there the node storage's writes made an observation cost 3.7 steps (H200, B = 65536,
+        bench/RESULTS.md); on the CPU, which writes them cheaply, the Lambda sweep stays (``_metrics_pass`` turns it on
+        there for the tests)."""
+        return (metrics_only and internal_wrench and self._metrics_pass and prescribed is None and self.aero is None
+                and not self._general_sweep(self.control))
+
+    def observe_on_device(
+        self, state: State, internal_wrench: bool, prescribed_acceleration=None, metrics_only: bool = False
+    ):
         """The launches of an observation into :attr:`observation_buffers` (no host copy): the sweep with node
-        storage, ``observe``, optionally the Lambda sweep."""
+        storage, ``observe``, optionally the Lambda sweep.  ``metrics_only``: what the scan metrics
+        (kernels/metrics.py accumulate_metrics) read is all that is wanted; on CUDA the node storage and the internal
+        wrench's field are then not written (:meth:`_metrics_observation`)."""
         check_state(self, state, "state")
+        if self._metrics_observation(internal_wrench, metrics_only, prescribed_acceleration):
+            fk, buf = self.forward_kernels, self.observation_buffers
+            self._launch_sweep(state, buf.sweep, store_nodes=True, kernel=fk.wing_forward_sweep_sums)
+            wp.launch(self.thorax_kernels.observe, dim=self.model.batch, device=self.device,
+                      inputs=[self.model_data, int(self.model.mode), self.control.data, state.data, buf.sweep,
+                              self._prescribed], outputs=[buf.observation])  # fmt: skip
+            self._launch_sweep(state, buf.sweep, store_nodes=True, kernel=fk.wing_internal_wrench_prefix)
+            return
         B, dev = self.model.batch, self.device
         if self.aero is not None:  # the lattice's wrench at the state's time
             self.aero.ensure(state)
