@@ -27,10 +27,12 @@ PARAMS = {
 PER_WING = ("root", "added_mass_wrench", "power_added_mass", "power_strain", "power_pitch", "peak")
 
 
-def simulator(mode: str, precision: str = "float64", metrics_pass: bool = False, device: str = "cpu"):
+def simulator(mode: str, precision: str = "float64", metrics_pass: bool | None = False, device: str = "cpu"):
+    """``metrics_pass``: set the Simulator's switch (None: its device's default)."""
     sc = warpmoth.load_scene("hawkmoth", {**SCENE, "thorax.mode": mode, "numerics.precision": precision})
     sim = warpmoth.Simulator(sc, batch=3, params=PARAMS, device=device)
-    sim._metrics_pass = metrics_pass
+    if metrics_pass is not None:
+        sim._metrics_pass = metrics_pass
     return sim
 
 
@@ -108,11 +110,11 @@ def test_metrics_path_is_not_taken_where_it_does_not_apply():
     assert not sim._metrics_observation(True, True, np.zeros(6))
     sim.set_control(sim.initial_state(), flap_amplitude_deg=55.0)
     assert not sim._metrics_observation(True, True, None)
-    assert not simulator("free")._metrics_pass  # the CPU default: the Lambda sweep
+    assert not simulator("free", metrics_pass=None)._metrics_pass  # the CPU default: the Lambda sweep
 
 
 @pytest.mark.cuda
 def test_metrics_path_is_cuda_default(device):
     if not device.startswith("cuda"):
         pytest.skip("CUDA only")
-    assert simulator("free", device=device)._metrics_pass
+    assert simulator("free", metrics_pass=None, device=device)._metrics_pass

@@ -2,7 +2,7 @@
 devices launch: the stage sweep without the observation code, the observation sweep, which leaves the sections'
 constant inertias to the Lambda sweep) against the one build whose ``store_nodes`` argument decides at run time (what
 the CPU launches), and the Lambda sweep that recomputes the inertias (kernels/backward_sweep.py, CUDA) against the one
-that reads them: the same outputs, bitwise, field by field."""
+that reads them: the same outputs, bitwise, field by field (the Lambda sweeps on CUDA: to 1 ulp, see the test)."""
 
 import numpy as np
 import warp as wp
@@ -40,7 +40,8 @@ def test_static_stage_and_store_builds_equal_the_runtime_build(device):
 def test_recomputing_lambda_sweep_equals_the_reading_one(device):
     """The observation on CUDA (store build + recomputing Lambda sweep) against the CPU's (run-time build + reading
     Lambda sweep), both launched here on the same state: internal wrench field, root wrench, added-mass wrench and
-    powers bitwise equal."""
+    powers bitwise equal on the CPU; on CUDA to round-off (4e-16 of each field's scale), because NVRTC contracts the
+    recomputed inertias into FMAs otherwise than the forward sweep that stored them does, kernel by kernel."""
     sim = warpmoth.Simulator(warpmoth.load_scene("hawkmoth", {"numerics.nodes": 7}), batch=3, device=device,
                              params={"wing.chord.max": np.array([0.025, 0.03, 0.035])})  # fmt: skip
     a = sim.initial_state()
@@ -62,5 +63,9 @@ def test_recomputing_lambda_sweep_equals_the_reading_one(device):
                   inputs=[sim.model_data, sim.control.data, a.data, sweep, obs], outputs=[iw])  # fmt: skip
         res.append(struct_numpy(iw))
     for name in res[0]:
-        np.testing.assert_array_equal(res[1][name], res[0][name], err_msg=name)
+        if device == "cpu":
+            np.testing.assert_array_equal(res[1][name], res[0][name], err_msg=name)
+        else:  # NVRTC contracts the recomputed inertias into FMAs otherwise than the forward sweep (one H200: 1 ulp)
+            np.testing.assert_allclose(res[1][name], res[0][name], rtol=0, atol=4e-16 * np.abs(res[0][name]).max() + 1e-300,
+                                       err_msg=name)  # fmt: skip
     assert np.abs(res[0]["field"]).max() > 0 and np.abs(res[0]["added_mass_wrench"]).max() > 0
