@@ -53,8 +53,15 @@ def rotational_coefficient_auto(velocity_point_fraction):
     return np.pi * (0.75 - np.asarray(velocity_point_fraction, dtype=np.float64))
 
 
-@functools.lru_cache(maxsize=None)
 def aerodynamics(S, smooth_ties: bool = False):
+    """The quasi-steady functions (:func:`_aerodynamics`), one namespace per (S, smooth_ties) however the arguments
+    are passed (an lru_cache keys ``f(S)`` and ``f(S, smooth_ties=False)`` apart: the functions would be built
+    twice)."""
+    return _aerodynamics(S, bool(smooth_ties))
+
+
+@functools.lru_cache(maxsize=None)
+def _aerodynamics(S, smooth_ties: bool):
     """``smooth_ties`` (the differentiable build, warpmoth/gradients.py): inside the tie band the lift and drag are
     the means of their two one-sided branches, each continued analytically across the jump (value: the forward
     build's to the band's relative size; derivative: the mean of the one-sided derivatives, instead of zero)."""

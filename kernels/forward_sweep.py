@@ -30,15 +30,28 @@ from .spatial import kernel_module, spatial
 from .strain_modes import strain_modes
 
 
+def forward_sweep(S, grad: bool = False, fast_math: bool = False):
+    """The builds of the forward sweep (:func:`_forward_sweep`), one namespace per (S, grad, fast_math) however the
+    arguments are passed (an lru_cache keys ``f(S)`` and ``f(S, False)`` apart: the kernels would be built twice)."""
+    return _forward_sweep(S, bool(grad), bool(fast_math))
+
+
 @functools.lru_cache(maxsize=None)
-def forward_sweep(S, grad: bool = False):
+def _forward_sweep(S, grad: bool, fast_math: bool):
     """``grad``: the differentiable build (kernels/spatial.py kernel_module, warpmoth/gradients.py): the smooth lift
     ties of kernels/aerodynamics.py; and, because Warp's adjoint kernel does not run a dynamic loop forward (each
     reverse iteration replays its body from the current values of the loop-carried variables, and the code after
     the loop sees their values from before it), the node loop reloads its carried frame and twists from the node
     storage (written by every sweep of this build) and the code after it reloads the running sums it uses
     nonlinearly from arrays the loop writes.  The differentiable build is the general one (control input, modal
-    segments)."""
+    segments).  ``fast_math`` (numerics.fast_math): the same builds, but the stage sweep of the fast path
+    (``wing_forward_sweep_stage``) compiled with CUDA fast math, in a module of its own (``sweep_stage_fast``)."""
+    if fast_math:
+        if grad:
+            raise ValueError("forward_sweep: fast_math has no differentiable build")
+        ns = types.SimpleNamespace(**vars(forward_sweep(S)))
+        ns.wing_forward_sweep_stage = ns.make_sweep_kernel(False, kernel_module(S, "sweep_stage_fast"), 0)
+        return ns
     sp = spatial(S)
     MOD = kernel_module(S, "sweep", grad)
     aero = aerodynamics(S, smooth_ties=grad)
@@ -250,25 +263,17 @@ def forward_sweep(S, grad: bool = False):
         (kernels/control.py) and the modal segments of passive strains; otherwise the scene's laws and imposed strains
         only (the fast path: fewer registers; compile-time branches, wp.static).  ``store``: -1, the launch's
         ``store_nodes`` decides (one kernel for the stages and the observations: the CPU); 0 or 1, fixed at compile
-        time, the argument ignored (CUDA: the stages' kernel then carries no observation code: on one H200 at
-        B = 65536, N = 32, float32 the four stage sweeps of a step take 1125 us against 1444 us for the runtime
-        build, and the forward path runs 5.76e7 moth-steps/s against 4.71e7 before; bench/RESULTS.md session 7).
+        time, the argument ignored (CUDA: the stage kernel without the observation code, 1.22x the forward rate on
+        an H200; bench/RESULTS.md session 7).
 
-        The two passes of the metrics observation (CUDA, the fast path: :func:`run_metrics
-        <warpmoth.core.runner.run_metrics>`, which wants the metric sums, never the node fields):
-        ``store = 2``, the per-wing sums of the observation sweep without the node storage; ``store = 3``, after
-        ``observe`` gave eta_dot_j and F_j (``obs``), the sweep once more, writing the internal wrench's per-wing
-        outputs (``lam_out``: root, added mass, powers, the span maxima of the torques; not the field) from the prefix
-        identity below instead of reading node storage back in a tip -> root sweep.
-
-        Prefix identity.  The tip -> root trapezoidal recursion of kernels/backward_sweep.py,
-        Lambda_last = 0, Lambda_i = T_i*(Lambda_i+1 + h f_i+1) + h f_i (h = dX/2, f = the source of (20), T_i the pose
-        of node i+1 in node i), unrolls in frame j (W_i = Ad*_{g_i^-1} Lambda_i, F_k = Ad*_{g_k^-1} f_k) to
-        W_i = h F_i + sum_{k>i} w'_k F_k (w' = dX inside, h at the tip), i.e. with the trapezoid weights w_k,
-        W_0 = sum_k w_k F_k = M_j eta_dot_j + B_j = F_j (eq 22, ``observe``'s reaction wrench) and, for 0 < i < last,
-        W_i = F_j - sum_{k<i} w_k F_k - h F_i: the field from the root, one pass root -> tip with the pose of each
-        node in hand (the same transports as the recursion's, composed differently: equal to round-off, not bitwise;
-        tests/kernels/test_metrics_observation.py).
+        The metrics observation's two passes (CUDA run_metrics, which wants the metric sums, never the node fields):
+        ``store = 2``, the observation sweep's per-wing sums without node storage; ``store = 3``, after ``observe``
+        (``obs``: eta_dot_j, F_j), the sweep again, writing the internal wrench's per-wing outputs (``lam_out``: root,
+        added mass, powers, span maxima; not the field) by the prefix identity: the tip -> root trapezoidal recursion
+        of kernels/backward_sweep.py unrolls in frame j (W_i = Ad*_{g_i^-1} Lambda_i, F_k = Ad*_{g_k^-1} f_k, w_k the
+        trapezoid weights, h = dX/2) to W_0 = sum_k w_k F_k = F_j (eq 22) and W_i = F_j - sum_{k<i} w_k F_k - h F_i
+        for 0 < i < last: one pass root -> tip, equal to the recursion to round-off
+        (tests/kernels/test_metrics_observation.py).
 
         ``options``: wp.kernel's (launch_bounds, cuda_max_registers: bench/register_probe.py).
         """

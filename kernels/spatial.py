@@ -23,7 +23,7 @@ MODULE_PARTS = ("sweep", "thorax", "thorax_observe", "observe")
 # modules of other paths, compiled only by a scene whose path uses them (see :func:`path_parts`), else on first launch:
 # the general sweep (control input, passive wings), thorax_dynamics.py's ROS2 step and modal solve (passive wings,
 # numerics.integrator = "ros2"), modal_<mx>_<my>_<mz>[_ctl] (kernels/generalized_dynamics.py)
-OTHER_PARTS = ("sweep_general", "thorax_modal", "sweep_stage", "sweep_store", "sweep_metrics")
+OTHER_PARTS = ("sweep_general", "thorax_modal", "sweep_stage", "sweep_store", "sweep_metrics", "sweep_stage_fast")
 
 
 def kernel_module(S, part: str, grad: bool = False):
@@ -43,6 +43,8 @@ def kernel_module(S, part: str, grad: bool = False):
         return mod
     mod = wp.get_module(f"warpmoth_{part}_{S.__name__}")
     mod.options["enable_backward"] = os.environ.get("WARPMOTH_ENABLE_BACKWARD") == "1"  # 1: only to measure its cost
+    if part.endswith("_fast"):  # numerics.fast_math (CUDA float32; the CPU ignores the option)
+        mod.options["fast_math"] = True
     return mod
 
 
@@ -67,16 +69,17 @@ def kernels_cached(precision: str, device, extra_parts=()) -> bool:
     )
 
 
-def path_parts(passive: bool, integrator: str = "rk4", cuda: bool = False) -> tuple[str, ...]:
+def path_parts(passive: bool, integrator: str = "rk4", cuda: bool = False, fast_math: bool = False) -> tuple[str, ...]:
     """The kernel modules (parts, :func:`kernel_module`) that a scene's code path launches and a Simulator loads up
     front: the imposed-strain RK4 path's :data:`MODULE_PARTS`, plus the ROS2 step / modal solve (``thorax_modal``)
     and the general sweep for passive wings or the ROS2 integrator.  Anything else (a control input engaged later,
     gradients, the vortex lattice) compiles when first launched, in the same process.  ``cuda``: the fast sweep as
     its stage and observation builds (``sweep_stage``, ``sweep_store``: kernels/forward_sweep.py) instead of
-    ``sweep``."""
+    ``sweep``; with ``fast_math`` (numerics.fast_math) the stage build's fast-math module ``sweep_stage_fast``."""
     parts = tuple(MODULE_PARTS)
     if cuda:
-        parts = tuple(q for p in parts for q in (("sweep_stage", "sweep_store") if p == "sweep" else (p,)))
+        stage = "sweep_stage_fast" if fast_math else "sweep_stage"
+        parts = tuple(q for p in parts for q in ((stage, "sweep_store") if p == "sweep" else (p,)))
     if passive or integrator == "ros2":
         parts += ("thorax_modal",)
     if passive:

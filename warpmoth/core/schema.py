@@ -341,6 +341,18 @@ SCHEMA: dict[str, Spec] = {
     ),
     "numerics.steps_per_period": _I(200, "time steps per flapping period (RK4)", Bounds(4, 10_000_000)),
     "numerics.precision": _C("float64", ("float64", "float32"), "floating-point precision of the kernels"),
+    "numerics.fast_math": Spec(
+        "bool",
+        False,
+        "CUDA, float32: compile the forward sweep of the time-integration stages with fast math (approximate float32 "
+        "sin, cos, exp, division and square root; denormals flushed to zero): 1.25x the float32 forward rate on an "
+        "H200 (N = 32); the observations and recorded outputs stay IEEE; float64 and the CPU ignore it "
+        "(docs/benchmarks.md)",
+        "",
+        False,
+        None,
+        "true or false",
+    ),
     "initial.position": _V3([0.0, 0.0, 0.0], "initial thorax position", "m"),
     "initial.euler_deg": _V3([0.0, 0.0, 0.0], "initial thorax attitude: roll, pitch, yaw (ZYX order)", "deg"),
     "initial.twist": _V6(

@@ -82,7 +82,9 @@ class Simulator:
         self.np_dtype = np.float64 if self.scalar_type == wp.float64 else np.float32
         S, B, N = self.scalar_type, self.model.batch, self.model.nodes
         self.vec3, self.vec4, self.vec6, self.mat33, self.mat66 = scalar_types(S)
-        self.forward_kernels = forward_sweep(S)
+        # numerics.fast_math: the stage sweep's fast-math build (CUDA float32 only; float64 and the CPU ignore it)
+        self.fast_math = bool(scene["numerics.fast_math"]) and wp.get_device(self.device).is_cuda and S == wp.float32
+        self.forward_kernels = forward_sweep(S, fast_math=self.fast_math)
         self.thorax_kernels = thorax_dynamics(S)
         self.backward_kernels = backward_sweep(S)
         structs = self.structs = device_types(S)
@@ -96,7 +98,8 @@ class Simulator:
         self._split_sweep = wp.get_device(dev).is_cuda  # CUDA: the stage and observation sweeps are two builds
         self._metrics_pass = self._split_sweep  # CUDA: run_metrics observes by the metrics path (_metrics_observation)
         load_kernels(S, dev, extra=extra,
-                     parts=path_parts(self.model.passive, scene["numerics.integrator"], self._split_sweep))
+                     parts=path_parts(self.model.passive, scene["numerics.integrator"], self._split_sweep,
+                                      self.fast_math))
         self.model_data = self.model.device(S, dev)  # kernels/data.py Model: one named array per parameter
         self.integrator = self.scene["numerics.integrator"]
         mshape = modal_shape(B, self.model.n_modes)

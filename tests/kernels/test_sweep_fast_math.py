@@ -1,0 +1,75 @@
+"""numerics.fast_math: the fast path's stage sweep (kernels/forward_sweep.py forward_sweep(S, fast_math=True)) in a
+module of its own compiled with CUDA fast math, used by CUDA float32 Simulators.  On the CPU Warp ignores the option,
+so that build must give the IEEE build's bits; on CUDA (float32) the approximate sin, cos, exp, division and square
+root must keep the scan metrics within float32 round-off of a float64 reference, as the IEEE float32 build does."""
+
+import numpy as np
+import pytest
+import warp as wp
+
+import warpmoth
+from warpmoth.core.scene import SceneError
+from warpmoth.kernels.forward_sweep import forward_sweep
+
+PARAMS = {"kinematics.flap.amplitude_deg": np.array([45.0, 60.0, 72.0]), "wing.span": np.array([0.045, 0.05, 0.055])}
+METRICS = ("mean_lift_N", "mean_aerodynamic_power_W", "mean_mechanical_power_W", "mean_pitching_moment_Nm",
+           "peak_flapping_torque_Nm", "peak_torsion_torque_Nm")  # fmt: skip
+
+
+def run(device, precision, fast_math, periods=2.0):
+    sc = warpmoth.load_scene("hawkmoth", {"numerics.nodes": 12, "thorax.mode": "tethered",
+                                          "numerics.precision": precision, "numerics.fast_math": fast_math})  # fmt: skip
+    sim = warpmoth.Simulator(sc, batch=3, params=PARAMS, device=device)
+    return sim, sim.run_metrics(periods=periods, record_every=2)
+
+
+def test_fast_stage_build_is_a_module_of_its_own_and_the_cpu_ignores_it():
+    fast, ieee = forward_sweep(wp.float32, fast_math=True), forward_sweep(wp.float32)
+    assert fast.wing_forward_sweep_stage.module is not ieee.wing_forward_sweep_stage.module
+    assert fast.wing_forward_sweep_stage.module.options["fast_math"] is True
+    assert ieee.wing_forward_sweep_stage.module.options.get("fast_math", False) is False
+    assert fast.wing_forward_sweep_store is ieee.wing_forward_sweep_store  # the observations stay IEEE
+    # the CPU: the key is accepted and ignored (no fast build loaded, the IEEE results)
+    sim, m = run("cpu", "float32", True, periods=0.5)
+    assert sim.fast_math is False and sim.forward_kernels is ieee
+    _, ref = run("cpu", "float32", False, periods=0.5)
+    for k in METRICS:
+        np.testing.assert_array_equal(m[k], ref[k], err_msg=k)
+    # and the fast build, launched on the CPU, is the stage build's source: the same bits
+    a = sim.initial_state()
+    sim.advance(a, 3)
+    outs = []
+    for kernel in (fast.wing_forward_sweep_stage, ieee.wing_forward_sweep_stage):
+        out = warpmoth.core.state.allocate(sim.structs.SweepOutput, "cpu", 3, sim.model.nodes, **sim._modal_shapes)
+        buf = sim.observation_buffers
+        wp.launch(kernel, dim=(3, 2), device="cpu",
+                  inputs=[sim.model_data, 0, sim.control.data, a.data, sim._qdd, buf.observation],
+                  outputs=[out, buf.internal_wrench])  # fmt: skip
+        outs.append((out.M_plus.numpy(), out.F_plus.numpy()))
+    for x, y in zip(*outs):
+        np.testing.assert_array_equal(x, y)
+    assert np.abs(outs[0][1]).max() > 0
+
+
+def test_fast_math_on_cuda_stays_within_float32_round_off(device):
+    if not device.startswith("cuda"):
+        pytest.skip("fast math is a CUDA compile option (the CPU ignores it: the test above)")
+    _, ref = run(device, "float64", False)
+    _, ieee = run(device, "float32", False)
+    sim, fast = run(device, "float32", True)
+    assert sim.fast_math and sim.forward_kernels.wing_forward_sweep_stage.module.options["fast_math"]
+    differs = False
+    for k in METRICS:
+        r = np.asarray(ref[k], dtype=np.float64)
+        scale = np.abs(r).max()
+        err_ieee = np.abs(np.asarray(ieee[k], dtype=np.float64) - r).max() / scale
+        err_fast = np.abs(np.asarray(fast[k], dtype=np.float64) - r).max() / scale
+        assert err_ieee < 1e-4, (k, err_ieee)  # float32 itself
+        assert err_fast < 1e-4, (k, err_fast)  # fast math: float32's order, not more
+        differs = differs or not np.array_equal(fast[k], ieee[k])
+    assert differs  # the fast build ran (its bits are not the IEEE build's)
+
+
+def test_scene_key_is_validated():
+    with pytest.raises(SceneError, match=r"numerics.fast_math.*true or false"):
+        warpmoth.load_scene("hawkmoth", {"numerics.fast_math": "yes"})
