@@ -26,6 +26,7 @@ def main():
     ap.add_argument("--model", default="quasi_steady", choices=["quasi_steady", "uvlm"], help="aerodynamics.model")
     ap.add_argument("--chordwise", type=int, default=4, help="aerodynamics.uvlm.chordwise_panels (uvlm only)")
     ap.add_argument("--wake-periods", type=float, default=1.0, help="aerodynamics.uvlm.wake_periods (uvlm only)")
+    ap.add_argument("--fast-math", action="store_true", help="numerics.fast_math (CUDA float32 stage sweep)")
     a = ap.parse_args()
     wp.init()
     rng = np.random.default_rng(0)
@@ -34,7 +35,8 @@ def main():
         "kinematics.torsion.phase_deg": rng.uniform(-180, 180, B),
         "kinematics.torsion.alpha1": rng.uniform(0, 30, B),
     }
-    ov = {"thorax.mode": "tethered", "numerics.nodes": a.nodes, "numerics.precision": a.precision}
+    ov = {"thorax.mode": "tethered", "numerics.nodes": a.nodes, "numerics.precision": a.precision,
+          "numerics.fast_math": a.fast_math}  # fmt: skip
     if a.model == "uvlm":
         ov.update({"aerodynamics.model": "uvlm", "aerodynamics.uvlm.chordwise_panels": a.chordwise,
                    "aerodynamics.uvlm.wake_periods": a.wake_periods})  # fmt: skip
@@ -55,6 +57,7 @@ def main():
                 "nodes": a.nodes,
                 "precision": a.precision,
                 "model": a.model,
+                "fast_math": a.fast_math,
                 "chordwise": a.chordwise if a.model == "uvlm" else None,
                 "wake_periods": a.wake_periods if a.model == "uvlm" else None,
                 "periods": a.periods,

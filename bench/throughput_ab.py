@@ -1,6 +1,6 @@
 """Steady-state moth-steps/s of whatever ``warpmoth`` is importable (for A/B comparisons of two source trees on the
-same machine: PYTHONPATH=TREE python bench/throughput_ab.py cuda float32 32 262144).  Same designs and timing as
-bench/benchmark.py: graph-replayed step pairs after a warm-up, at least min_time seconds."""
+same machine: PYTHONPATH=TREE python bench/throughput_ab.py cuda float32 32 262144 [min_time] [fast_math 0/1]).
+Same designs and timing as bench/benchmark.py: graph-replayed step pairs after a warm-up, at least min_time seconds."""
 
 import sys
 import time
@@ -11,9 +11,12 @@ import warp as wp
 import warpmoth
 
 
-def main(device="cuda", precision="float32", nodes=32, batch=262144, min_time=1.0):
+def main(device="cuda", precision="float32", nodes=32, batch=262144, min_time=1.0, fast_math=0):
     min_time = float(min_time)
-    sc = warpmoth.load_scene("hawkmoth", {"numerics.precision": precision, "numerics.nodes": int(nodes)})
+    ov = {"numerics.precision": precision, "numerics.nodes": int(nodes)}
+    if int(fast_math):  # numerics.fast_math (a tree without the key is run without it)
+        ov["numerics.fast_math"] = True
+    sc = warpmoth.load_scene("hawkmoth", ov)
     B = int(batch)
     rng = np.random.default_rng(0)
     p = {"kinematics.flap.amplitude_deg": rng.uniform(40, 80, B), "kinematics.torsion.alpha1": rng.uniform(0, 30, B)}
@@ -27,7 +30,8 @@ def main(device="cuda", precision="float32", nodes=32, batch=262144, min_time=1.
         n += 20
     wp.synchronize_device(device)
     rate = n * B / (time.perf_counter() - t0)
-    print(f"{warpmoth.__file__} {device} {precision} N={nodes} B={B}: {rate:.4g} moth-steps/s")
+    fm = int(fast_math)
+    print(f"{warpmoth.__file__} {device} {precision} N={nodes} B={B} fast_math={fm}: {rate:.4g} moth-steps/s")
 
 
 if __name__ == "__main__":

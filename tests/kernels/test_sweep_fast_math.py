@@ -17,8 +17,9 @@ METRICS = ("mean_lift_N", "mean_aerodynamic_power_W", "mean_mechanical_power_W",
 
 
 def run(device, precision, fast_math, periods=2.0):
-    sc = warpmoth.load_scene("hawkmoth", {"numerics.nodes": 12, "thorax.mode": "tethered",
-                                          "numerics.precision": precision, "numerics.fast_math": fast_math})  # fmt: skip
+    ov = {"numerics.nodes": 12, "thorax.mode": "tethered", "numerics.precision": precision,
+          "numerics.fast_math": fast_math}  # fmt: skip
+    sc = warpmoth.load_scene("hawkmoth", ov)
     sim = warpmoth.Simulator(sc, batch=3, params=PARAMS, device=device)
     return sim, sim.run_metrics(periods=periods, record_every=2)
 
