@@ -17,7 +17,9 @@ METRICS = ("mean_lift_N", "mean_aerodynamic_power_W", "mean_mechanical_power_W",
 
 
 def run(device, precision, fast_math, periods=2.0):
-    ov = {"numerics.nodes": 12, "thorax.mode": "tethered", "numerics.precision": precision,
+    # free flight: a tethered thorax's steps do not use the stage sweeps' results (warpmoth/core/simulator.py
+    # _kinematic_thorax), so there fast math changes the speed alone
+    ov = {"numerics.nodes": 12, "thorax.mode": "free", "numerics.precision": precision,
           "numerics.fast_math": fast_math}  # fmt: skip
     sc = warpmoth.load_scene("hawkmoth", ov)
     sim = warpmoth.Simulator(sc, batch=3, params=PARAMS, device=device)
@@ -62,11 +64,15 @@ def test_fast_math_on_cuda_stays_within_float32_round_off(device):
     differs = False
     for k in METRICS:
         r = np.asarray(ref[k], dtype=np.float64)
-        scale = np.abs(r).max()
+        # the scale of the quantity (a mean pitching moment can cancel to round-off: a moment's scale is the
+        # flapping torque's)
+        scale = np.abs(ref["peak_flapping_torque_Nm" if k == "mean_pitching_moment_Nm" else k]).max()
         err_ieee = np.abs(np.asarray(ieee[k], dtype=np.float64) - r).max() / scale
         err_fast = np.abs(np.asarray(fast[k], dtype=np.float64) - r).max() / scale
-        assert err_ieee < 1e-4, (k, err_ieee)  # float32 itself
-        assert err_fast < 1e-4, (k, err_fast)  # fast math: float32's order, not more
+        # float32 over 400 free-flight steps: eps * steps = 2.4e-5, times the dynamics' amplification (CPU: 1.5e-4 on
+        # the lift); fast math: float32's order, not more
+        assert err_ieee < 1e-3, (k, err_ieee)
+        assert err_fast < 1e-3 and err_fast < 5 * err_ieee + 1e-6, (k, err_fast, err_ieee)
         differs = differs or not np.array_equal(fast[k], ieee[k])
     assert differs  # the fast build ran (its bits are not the IEEE build's)
 

@@ -97,6 +97,12 @@ class Simulator:
         extra = [self.modal_kernels.module] if self.model.passive else []
         self._split_sweep = wp.get_device(dev).is_cuda  # CUDA: the stage and observation sweeps are two builds
         self._metrics_pass = self._split_sweep  # CUDA: run_metrics observes by the metrics path (_metrics_observation)
+        # A kinematic thorax: tethered, or moving at its prescribed twist, with imposed wings (no modal state).  Its
+        # RK4 stage rates are exactly zero for eta_dot_o (kernels/thorax_dynamics.py thorax_acceleration) and
+        # (R V, q (x) Omega / 2) of the state itself for p, q: no sweep enters them, so a step sweeps once, at its
+        # last stage (whose wing wrenches and node speeds the divergence check reads), not four times; the results
+        # are the same bits (tests/core/test_kinematic_thorax.py).
+        self._kinematic_thorax = self.model.mode != Mode.FREE and not self.model.passive
         load_kernels(S, dev, extra=extra,
                      parts=path_parts(self.model.passive, scene["numerics.integrator"], self._split_sweep,
                                       self.fast_math))
@@ -224,14 +230,15 @@ class Simulator:
         ys = y  # the stage state whose derivative is evaluated
         for k in range(3):
             sweep = self._sweeps[k]
-            self._stage_sweep(ys, sweep, control=control)
+            if not self._kinematic_thorax:  # (a kinematic thorax's stage rates do not read the sweep)
+                self._stage_sweep(ys, sweep, control=control)
             nxt = self._stage[k]
             wp.launch(self.thorax_kernels.rk4_stage, dim=B, device=dev,
                       inputs=[self.model_data, y.data, ys.data, sweep, S(cs[k])],
                       outputs=[self._rates[k], nxt.data])  # fmt: skip
             ys = nxt
         sweep = self._sweeps[3]
-        self._stage_sweep(ys, sweep, control=control)
+        self._stage_sweep(ys, sweep, control=control)  # also the divergence check's (rk4_finish: step_ok)
         k1, k2, k3 = self._rates
         wp.launch(self.thorax_kernels.rk4_finish, dim=B, device=dev,
                   inputs=[self.model_data, y.data, ys.data, sweep, k1, k2, k3], outputs=[state_out.data])  # fmt: skip
