@@ -75,11 +75,13 @@ def path_parts(passive: bool, integrator: str = "rk4", cuda: bool = False, fast_
     and the general sweep for passive wings or the ROS2 integrator.  Anything else (a control input engaged later,
     gradients, the vortex lattice) compiles when first launched, in the same process.  ``cuda``: the fast sweep as
     its stage and observation builds (``sweep_stage``, ``sweep_store``: kernels/forward_sweep.py) instead of
-    ``sweep``; with ``fast_math`` (numerics.fast_math) the stage build's fast-math module ``sweep_stage_fast``."""
+    ``sweep``, and the metrics observation's (``sweep_metrics``: what a scan's run_metrics launches; compiled beside
+    the others rather than serially at the first scan batch); with ``fast_math`` (numerics.fast_math) the stage
+    build's fast-math module ``sweep_stage_fast``."""
     parts = tuple(MODULE_PARTS)
     if cuda:
         stage = "sweep_stage_fast" if fast_math else "sweep_stage"
-        parts = tuple(q for p in parts for q in ((stage, "sweep_store") if p == "sweep" else (p,)))
+        parts = tuple(q for p in parts for q in ((stage, "sweep_store", "sweep_metrics") if p == "sweep" else (p,)))
     if passive or integrator == "ros2":
         parts += ("thorax_modal",)
     if passive:

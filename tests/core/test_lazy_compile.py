@@ -65,6 +65,12 @@ def test_path_parts():
     assert path_parts(False) == MODULE_PARTS
     assert path_parts(False, "ros2") == MODULE_PARTS + ("thorax_modal",)
     assert path_parts(True) == MODULE_PARTS + ("thorax_modal", "sweep_general")
+    # CUDA: the fast sweep's stage (or fast-math stage), observation and metrics-observation builds instead of "sweep"
+    cuda = tuple(p for p in MODULE_PARTS if p != "sweep")
+    assert sorted(path_parts(False, cuda=True)) == sorted(cuda + ("sweep_stage", "sweep_store", "sweep_metrics"))
+    assert sorted(path_parts(False, cuda=True, fast_math=True)) == sorted(
+        cuda + ("sweep_stage_fast", "sweep_store", "sweep_metrics")
+    )
     with pytest.raises(ValueError, match="part = 'thorax_ros3'"):
         kernel_module(None, "thorax_ros3")
 

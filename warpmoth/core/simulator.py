@@ -166,14 +166,13 @@ class Simulator:
         fast path's builds chosen by the caller (the metrics observation's)."""
         c = control or self.control
         fk = self.forward_kernels
-        if kernel is not None:
-            pass
-        elif self._general_sweep(c):
-            kernel = fk.wing_forward_sweep_general
-        elif self._split_sweep:
-            kernel = fk.wing_forward_sweep_store if store_nodes else fk.wing_forward_sweep_stage
-        else:
-            kernel = fk.wing_forward_sweep
+        if kernel is None:
+            if self._general_sweep(c):
+                kernel = fk.wing_forward_sweep_general
+            elif self._split_sweep:
+                kernel = fk.wing_forward_sweep_store if store_nodes else fk.wing_forward_sweep_stage
+            else:
+                kernel = fk.wing_forward_sweep
         buf = self.observation_buffers  # read / written by the metrics observation's second pass only
         wp.launch(kernel, dim=(self.model.batch, 2), device=self.device,
                   inputs=[self.model_data, int(store_nodes), c.data, st.data, self._qdd, buf.observation],
