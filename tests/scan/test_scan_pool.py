@@ -139,3 +139,14 @@ def test_sigkill_of_a_pool_scan_then_rerun(tmp_path):
     assert "of 40 designs computed" in r.stdout
     ref = run_scan(ScanSpec.from_toml(spec_file), tmp_path / "ref.zarr", workers=1)
     _bitwise(ref, ScanStore(store).open())
+
+
+def test_pool_workers_fork_on_a_linux_cpu_and_spawn_for_cuda():
+    """Forked CPU workers start with the parent's imports and loaded kernels (no Python start, no module loads:
+    bench/scan_pool.py); a CUDA context does not survive a fork."""
+    import sys
+
+    from warpmoth.scan.run import _pool_start_method
+
+    assert _pool_start_method("cuda:0") == "spawn"
+    assert _pool_start_method("cpu") == ("fork" if sys.platform.startswith("linux") else "spawn")

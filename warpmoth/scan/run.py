@@ -9,6 +9,7 @@ import logging
 import math
 import multiprocessing
 import os
+import sys
 import threading
 import time
 from typing import Callable
@@ -29,8 +30,8 @@ class ScanInterrupted(RuntimeError):
     """Raised by the test hook ``stop_after_batches`` (simulates a killed run)."""
 
 
-# a CPU scan runs on the local process pool by default only when its work is worth the workers' start (each spawns a
-# Python process that imports warp and loads the kernels from the cache, ~2-3 s of CPU): designs x time steps x nodes
+# a CPU scan runs on the local process pool by default only when its work is worth the workers' start (forked on
+# Linux; a spawned worker imports warp and loads the kernels, ~2-3 s of CPU): designs x time steps x nodes
 # at or above this, about 3 s of one core at the CPU's ~7e5 node-steps/s (bench/RESULTS.md, float64, N = 32)
 POOL_MIN_NODE_STEPS = 2.0e6
 
@@ -92,11 +93,11 @@ def run_scan(
     0: the store was complete and intact, nothing is written) and ``batches_to_compute``.  The whole scan holds the
     store's writer lock.  ``stop_after_batches``: test hook, raise ScanInterrupted after k batches.
 
-    ``workers``: worker processes of a local pool for a CPU scan (``spawn`` processes, one batch per task, the results
-    written here as they finish; the store is bitwise the in-process one).  Default (None): one per core when the
-    device is the CPU and the scan is big enough to gain (:func:`default_workers`), else in-process; 1: always
-    in-process.  A batch size left automatic is then split so that every worker has a batch.  Not with ``client`` or
-    ``devices`` (their workers are Dask's)."""
+    ``workers``: worker processes of a local pool for a CPU scan (forked on Linux, :func:`_pool_start_method`; one
+    batch per task, the results written here as they finish; the store is bitwise the in-process one).  Default
+    (None): one per core when the device is the CPU and the scan is big enough to gain (:func:`default_workers`), else
+    in-process; 1: always in-process.  A batch size left automatic is then split so that every worker has a batch.
+    Not with ``client`` or ``devices`` (their workers are Dask's)."""
     if not isinstance(spec, ScanSpec):
         raise ScanSpecError(f"spec = {short_repr(spec)}: must be a ScanSpec (ScanSpec.from_toml / from_dict)")
     if batch is not None and (not isinstance(batch, (int, np.integer)) or isinstance(batch, bool) or batch < 1):
@@ -274,16 +275,23 @@ def _pool_worker_init(parent: int):
     threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
 
 
+def _pool_start_method(device) -> str:
+    """How the local pool's workers start: forked on a Linux CPU (a worker then begins with this process's imports and
+    its loaded CPU kernels: no Python start, no module loads; Warp keeps no thread that a fork could break), else
+    spawned (CUDA contexts do not survive a fork)."""
+    return "fork" if sys.platform.startswith("linux") and str(device).startswith("cpu") else "spawn"
+
+
 def _compute_on_pool(spec, st, sd, values, todo, n, n_good, device, workers, bar, finish, written):
-    """The batches ``todo`` on a local pool of ``workers`` spawned processes (:func:`run_designs` on each, the spec as
+    """The batches ``todo`` on a local pool of ``workers`` processes (:func:`run_designs` on each, the spec as
     its dict as for Dask); ``finish`` writes each result here, in the order they complete.  The scene path's kernels
     are loaded here first (compiled once into the cache, not once per worker).  A worker that dies (memory, a signal)
     ends the scan with one error line, the finished batches kept; an error or an interruption here stops the
     workers."""
-    Simulator(spec._base, batch=1, device=device)  # warms the kernel cache for the workers
+    Simulator(spec._base, batch=1, device=device)  # warms the kernel cache for the workers (and loads the kernels)
     pool = cf.ProcessPoolExecutor(
-        max_workers=workers, mp_context=multiprocessing.get_context("spawn"), initializer=_pool_worker_init,
-        initargs=(os.getpid(),),
+        max_workers=workers, mp_context=multiprocessing.get_context(_pool_start_method(device)),
+        initializer=_pool_worker_init, initargs=(os.getpid(),),
     )  # fmt: skip
     ok = False
     try:
