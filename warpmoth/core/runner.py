@@ -366,10 +366,12 @@ class RecordPairGraphs:
         sim, x, y = self.sim, self.state, self.sim._pong
         cur, other = x, y
         for weight in (w1, w2):
-            for _ in range(d):
+            for _ in range(d - 1):
                 sim.step(cur, other)
                 cur, other = other, cur
-            sim.observe_on_device(cur, internal_wrench=True, metrics_only=True)
+            ready = sim.step_before_metrics_observation(cur, other)
+            cur, other = other, cur
+            sim.observe_on_device(cur, internal_wrench=True, metrics_only=True, sums_ready=ready)
             self.acc.add(cur, weight)
         assert cur is x  # 2 d steps: back at the state
 
@@ -441,9 +443,15 @@ def run_metrics(
             pairs.launch(d, w1, w2, capture=uses[pairs.key(d, w1, w2)] >= pairs.MIN_REPLAYS)
             step = int(rec_steps[k + 1])
         else:
-            sim.advance(a, int(rec_steps[k]) - step, use_graph=use_graph)
+            n, ready = int(rec_steps[k]) - step, False
+            if n >= 1:  # the last step before the record also does the observation's first pass where it can
+                sim.advance(a, n - 1, use_graph=use_graph)
+                if sim._pong is None:
+                    sim._pong = sim.new_state()
+                ready = sim.step_before_metrics_observation(a, sim._pong)
+                a.assign(sim._pong)
             step = int(rec_steps[k])
-            sim.observe_on_device(a, internal_wrench=True, metrics_only=True)
+            sim.observe_on_device(a, internal_wrench=True, metrics_only=True, sums_ready=ready)
             acc.add(a, w[k])
         if progress is not None:
             progress(step, nsteps)
