@@ -52,9 +52,11 @@ LAYOUTS = {
 }
 
 
-def scene(layout: str, nodes: int, precision: str, device=None):
+def scene(layout: str, nodes: int, precision: str, device=None, fast_math: bool = False):
     base = warpmoth.load_scene("hawkmoth-passive") if layout != "imposed" else warpmoth.load_scene("hawkmoth")
     over = {"numerics.nodes": nodes, "numerics.precision": precision, "numerics.steps_per_period": 400}
+    if fast_math:  # numerics.fast_math (CUDA float32: the stage sweeps' fast-math builds)
+        over["numerics.fast_math"] = True
     if layout != "imposed":  # the hawkmoth-passive stiffness; the layout's components passive, the others imposed
         for e in ("torsion", "bending_y", "bending_z"):
             over[f"elasticity.{e}.model"] = "imposed"
@@ -112,6 +114,7 @@ def main():
     ap.add_argument("--precisions", default="float32,float64")
     ap.add_argument("--layouts", default=",".join(LAYOUTS))
     ap.add_argument("--min-time", type=float, default=0.5)
+    ap.add_argument("--fast-math", action="store_true", help="numerics.fast_math")
     args = ap.parse_args()
     wp.init()
     dev = args.device
@@ -120,11 +123,11 @@ def main():
     rows = []
     for prec in args.precisions.split(","):
         for lay in args.layouts.split(","):
-            sc = scene(lay, args.nodes, prec, dev)
+            sc = scene(lay, args.nodes, prec, dev, args.fast_math)
             print(lay, prec, 'steps_per_period', sc['numerics.steps_per_period'], flush=True)
             for B in batches:
                 rate, ok = measure(sc, B, dev, args.min_time, lay != "imposed")
-                rows.append({"precision": prec, "layout": lay, "batch": B,
+                rows.append({"precision": prec, "layout": lay, "batch": B, "fast_math": args.fast_math,
                              "steps_per_period": sc["numerics.steps_per_period"], "moth_steps_per_s": rate, "ok": ok})
                 print(json.dumps(rows[-1]), flush=True)
     res = {

@@ -45,7 +45,7 @@ from .strain_modes import strain_modes
 
 
 @functools.lru_cache(maxsize=None)
-def generalized_dynamics(S, layout: tuple, controlled: bool = False, grad: bool = False):
+def generalized_dynamics(S, layout: tuple, controlled: bool = False, grad: bool = False, fast_math: bool = False):
     """Kernels of one modal layout; ``controlled``: the build that reads the control input (kernels/control.py), else
     the scene's laws (the fast path, a module of its own).  ``grad``: the differentiable build (warpmoth/gradients.py;
     controlled, RK4 only, module ``..._grad``): as in kernels/forward_sweep.py, because Warp's adjoint does not run a
@@ -54,19 +54,23 @@ def generalized_dynamics(S, layout: tuple, controlled: bool = False, grad: bool 
     running sums M_j, Bsum, C, M_qq, F_q from arrays the loop writes (M_root, B_root, carry_C, modal_mass, carry_Fq);
     the Cholesky solves, the Legendre recurrence and the Jacobian update have constant loop ranges; the ROS2 branch
     is left out.  It also has ``rest_modal_state`` (the initial modal state q = K^-1 rho h(0), warpmoth/model.py
-    rest_modal_state, on the device so that it is taped)."""
+    rest_modal_state, on the device so that it is taped).  ``fast_math`` (numerics.fast_math, CUDA float32): the
+    scene-law build in a module of its own compiled with fast math (``..._fast``)."""
     mx, my, mz = (int(v) for v in layout)
     NQ = mx + my + mz
     if NQ < 1:
         raise ValueError(f"layout {layout}: no passive mode")
     if grad and not controlled:
         raise ValueError("the differentiable modal build is the controlled one")
+    if fast_math and (grad or controlled):
+        raise ValueError("fast_math: the scene-law build only")
     GRAD = bool(grad)
     sp = spatial(S)
     fsw = forward_sweep(S, GRAD)
     modes = strain_modes(S)
     ctl = control_kernels(S)  # control input (kernels/control.py)
-    MOD = kernel_module(S, f"modal_{mx}_{my}_{mz}" + ("_ctl" if controlled else ""), GRAD)
+    part = f"modal_{mx}_{my}_{mz}" + ("_ctl" if controlled else "") + ("_fast" if fast_math else "")
+    MOD = kernel_module(S, part, GRAD)
     CONTROLLED = bool(controlled)
     D = device_types(S)
     Model, ThoraxState, StageRates, SweepOutput = D.Model, D.ThoraxState, D.StageRates, D.SweepOutput

@@ -80,3 +80,26 @@ def test_fast_math_on_cuda_stays_within_float32_round_off(device):
 def test_scene_key_is_validated():
     with pytest.raises(SceneError, match=r"numerics.fast_math.*true or false"):
         warpmoth.load_scene("hawkmoth", {"numerics.fast_math": "yes"})
+
+
+def test_passive_modal_sweep_fast_build_on_cuda(device):
+    """Passive wings under numerics.fast_math: the scene-law modal sweep's fast-math module (CUDA float32); on the CPU
+    the key changes nothing."""
+    from warpmoth.kernels.generalized_dynamics import generalized_dynamics
+
+    ov = {"numerics.nodes": 8, "numerics.precision": "float32", "numerics.fast_math": True}
+    sc = warpmoth.load_scene("hawkmoth-passive", ov)
+    sim = warpmoth.Simulator(sc, batch=2, device=device)
+    fast = generalized_dynamics(wp.float32, sim.model.modes, fast_math=True)
+    assert fast.module.options["fast_math"] is True and fast.module is not generalized_dynamics(wp.float32,
+                                                                                                  sim.model.modes).module
+    if not device.startswith("cuda"):
+        assert sim.modal_kernels is generalized_dynamics(wp.float32, sim.model.modes)
+        return
+    assert sim.modal_kernels is fast
+    ref = warpmoth.Simulator(sc.with_overrides({"numerics.precision": "float64", "numerics.fast_math": False}),
+                             batch=2, device=device).run_metrics(periods=1.0)  # fmt: skip
+    got = sim.run_metrics(periods=1.0)
+    for k in METRICS:
+        scale = np.abs(ref["peak_flapping_torque_Nm" if k == "mean_pitching_moment_Nm" else k]).max()
+        assert np.abs(np.asarray(got[k], dtype=np.float64) - ref[k]).max() <= 1e-3 * scale, k

@@ -344,10 +344,10 @@ SCHEMA: dict[str, Spec] = {
     "numerics.fast_math": Spec(
         "bool",
         False,
-        "CUDA, float32: compile the forward sweep of the time-integration stages with fast math (approximate float32 "
-        "sin, cos, exp, division and square root; denormals flushed to zero): 1.25x the float32 forward rate on an "
-        "H200 (N = 32); the observations and recorded outputs stay IEEE; float64 and the CPU ignore it "
-        "(docs/benchmarks.md)",
+        "CUDA, float32: compile the sweeps of the time-integration stages (the forward sweep; passive wings: the "
+        "modal sweep) with fast math (approximate float32 sin, cos, exp, division and square root; denormals flushed "
+        "to zero): 1.25x the float32 forward rate on an H200 (N = 32); the observations stay IEEE; float64 and the "
+        "CPU ignore it (docs/benchmarks.md)",
         "",
         False,
         None,

@@ -90,7 +90,12 @@ class Simulator:
         structs = self.structs = device_types(S)
         dev = self.device
         # passive wings: the generalized-dynamics sweep of this modal layout (kernels/generalized_dynamics.py)
-        self.modal_kernels = generalized_dynamics(S, self.model.modes) if self.model.passive else None
+        # (numerics.fast_math: the scene-law build's fast-math module, as the stage sweep's)
+        self.modal_kernels = None
+        if self.model.passive and self.fast_math:
+            self.modal_kernels = generalized_dynamics(S, self.model.modes, fast_math=True)
+        elif self.model.passive:
+            self.modal_kernels = generalized_dynamics(S, self.model.modes)
         # the kernel modules compile in parallel on first use; the general sweep (control input, modal segments of
         # passive strains) only when a passive wing needs it for its observations (or a control is engaged: lazily)
         metric_kernels(S)  # built before the load: a kernel added to a loaded module would recompile all of it
