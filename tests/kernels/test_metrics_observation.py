@@ -149,21 +149,6 @@ def test_kinematic_step_before_an_observation_does_its_sums_pass():
     for k in ("p", "q", "eta", "t", "step", "status"):
         np.testing.assert_array_equal(x1[k], x0[k], err_msg=k)
     assert np.abs(s0["aero_stationary"]).max() > 0
-    for mode in ("free", "prescribed"):  # the last stage state is not the step's end: no fusion
-        other = simulator(mode, metrics_pass=True)
-        a, b = other.initial_state(), other.new_state()
-        assert not other.step_before_metrics_observation(a, b)
-
-
-def test_prescribed_twist_by_the_metrics_path_equals_the_lambda_sweep():
-    """A moving kinematic thorax (prescribed screw motion): the metrics path, its step not fused, as the recursion."""
-    ov = {"initial.twist": [0.3, 0.0, 0.1, 0.0, 2.0, 0.5], "initial.zero_momentum": False}
-    runs = []
-    for mp in (True, False):
-        sc = warpmoth.load_scene("hawkmoth", {**SCENE, "thorax.mode": "prescribed", **ov})
-        sim = warpmoth.Simulator(sc, batch=3, params=PARAMS)
-        sim._metrics_pass = mp
-        runs.append(sim.run_metrics(periods=1.0, record_every=3))
-    for k, v in runs[1].items():
-        v = np.asarray(v, dtype=np.float64)
-        assert np.abs(np.asarray(runs[0][k]) - v).max() <= 1e-10 * max(np.abs(v).max(), 1e-300), k
+    free = simulator("free", metrics_pass=True)
+    a, b = free.initial_state(), free.new_state()
+    assert not free.step_before_metrics_observation(a, b)

@@ -255,13 +255,12 @@ class Simulator:
 
     def step_before_metrics_observation(self, state_in: State, state_out: State) -> bool:
         """:meth:`step`, the one before a metrics observation of ``state_out`` (:func:`run_metrics
-        <warpmoth.core.runner.run_metrics>`); True when it also did that observation's first pass.  A tethered
-        thorax with imposed wings (a kinematic thorax that does not move) sweeps its last stage at y0 + h, the state
-        the step ends at (to the quaternion's renormalisation), so on the metrics path that sweep is the observation's
-        sums pass (make_sweep_kernel store = 2: also the M_j+, F_j+ and node speeds that the divergence check reads)
-        instead of a stage sweep and a sums pass: one sweep fewer a record (an instance frozen by the check is
-        observed with the sums of y0 + h).  Not for a prescribed twist: its last stage state is not the step's end."""
-        fused = (self._kinematic_thorax and self.model.mode == Mode.TETHERED and self.integrator == "rk4"
+        <warpmoth.core.runner.run_metrics>`); True when it also did that observation's first pass.  A kinematic
+        thorax's last stage sweeps at y0 + h, the state the step ends at (p, q, eta do not move; to the quaternion's
+        renormalisation), so on the metrics path that sweep is the observation's sums pass (make_sweep_kernel
+        store = 2: also the M_j+, F_j+ and node speeds that the divergence check reads) instead of a stage sweep and a
+        sums pass: one sweep fewer a record (an instance frozen by the check is observed with the sums of y0 + h)."""
+        fused = (self._kinematic_thorax and self.integrator == "rk4"
                  and self._metrics_observation(True, True, None))  # fmt: skip
         self.step(state_in, state_out, _observed_sums=fused)
         return fused
