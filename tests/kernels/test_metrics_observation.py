@@ -118,37 +118,3 @@ def test_metrics_path_is_cuda_default(device):
     if not device.startswith("cuda"):
         pytest.skip("CUDA only")
     assert simulator("free", metrics_pass=None, device=device)._metrics_pass
-
-
-def test_kinematic_step_before_an_observation_does_its_sums_pass():
-    """Tethered: the step before a metrics observation sweeps its last stage with the sums build (Simulator.
-    step_before_metrics_observation), so the observation skips that pass: the same sums, internal wrench outputs and
-    next state as a plain step and a full metrics observation; free flight does not fuse."""
-    outs = []
-    for fused in (True, False):
-        sim = simulator("tethered", metrics_pass=True)
-        a, b = sim.initial_state(), sim.new_state()
-        sim.advance(a, 9)
-        if fused:
-            assert sim.step_before_metrics_observation(a, b)
-        else:
-            sim.step(a, b)
-        sim.observation_buffers.sweep.aero_stationary.zero_()  # what the sums pass writes
-        if fused:  # (the zeroing above would then lose the pass: redo the fused step)
-            assert sim.step_before_metrics_observation(a, b)
-        sim.observe_on_device(b, internal_wrench=True, metrics_only=True, sums_ready=fused)
-        sw = struct_numpy(sim.observation_buffers.sweep)
-        iw = struct_numpy(sim.observation_buffers.internal_wrench)
-        outs.append(({k: sw[k] for k in ("aero_stationary", "aero_rotational", "power_stationary", "com", "mass")},
-                     {k: iw[k] for k in PER_WING}, b.numpy()))  # fmt: skip
-    (s1, i1, x1), (s0, i0, x0) = outs
-    for k in s0:
-        assert close(s1[k], s0[k], 1e-12), k
-    for k in i0:
-        assert close(i1[k], i0[k], 1e-12), k
-    for k in ("p", "q", "eta", "t", "step", "status"):
-        np.testing.assert_array_equal(x1[k], x0[k], err_msg=k)
-    assert np.abs(s0["aero_stationary"]).max() > 0
-    free = simulator("free", metrics_pass=True)
-    a, b = free.initial_state(), free.new_state()
-    assert not free.step_before_metrics_observation(a, b)

@@ -366,12 +366,10 @@ class RecordPairGraphs:
         sim, x, y = self.sim, self.state, self.sim._pong
         cur, other = x, y
         for weight in (w1, w2):
-            for _ in range(d - 1):
+            for _ in range(d):
                 sim.step(cur, other)
                 cur, other = other, cur
-            ready = sim.step_before_metrics_observation(cur, other)
-            cur, other = other, cur
-            sim.observe_on_device(cur, internal_wrench=True, metrics_only=True, sums_ready=ready)
+            sim.observe_on_device(cur, internal_wrench=True, metrics_only=True)
             self.acc.add(cur, weight)
         assert cur is x  # 2 d steps: back at the state
 
@@ -443,15 +441,9 @@ def run_metrics(
             pairs.launch(d, w1, w2, capture=uses[pairs.key(d, w1, w2)] >= pairs.MIN_REPLAYS)
             step = int(rec_steps[k + 1])
         else:
-            n, ready = int(rec_steps[k]) - step, False
-            if n >= 1:  # the last step before the record also does the observation's first pass where it can
-                sim.advance(a, n - 1, use_graph=use_graph)
-                if sim._pong is None:
-                    sim._pong = sim.new_state()
-                ready = sim.step_before_metrics_observation(a, sim._pong)
-                a.assign(sim._pong)
+            sim.advance(a, int(rec_steps[k]) - step, use_graph=use_graph)
             step = int(rec_steps[k])
-            sim.observe_on_device(a, internal_wrench=True, metrics_only=True, sums_ready=ready)
+            sim.observe_on_device(a, internal_wrench=True, metrics_only=True)
             acc.add(a, w[k])
         if progress is not None:
             progress(step, nsteps)

@@ -218,11 +218,10 @@ class Simulator:
         over ``duration`` (default one period) to the given values (host units, e.g. ``flap_amplitude_deg=62``)."""
         self.control.set(state, duration=duration, mask=mask, **values)
 
-    def step(self, state_in: State, state_out: State, control=None, _observed_sums: bool = False):
+    def step(self, state_in: State, state_out: State, control=None):
         """One time step of every instance: state_in -> state_out (state_in is not modified).  RK4, or with
         numerics.integrator = "ros2" the Rosenbrock W-method ROS2 (kernels/generalized_dynamics.py); ``control``: a
-        :class:`~warpmoth.core.control.Control` (default ``self.control``).  ``_observed_sums``: see
-        :meth:`step_before_metrics_observation`."""
+        :class:`~warpmoth.core.control.Control` (default ``self.control``)."""
         self._check_step_args(state_in, state_out, control)
         if self.integrator == "ros2":
             self._step_ros2(state_in, state_out, control)
@@ -242,28 +241,11 @@ class Simulator:
                       inputs=[self.model_data, y.data, ys.data, sweep, S(cs[k])],
                       outputs=[self._rates[k], nxt.data])  # fmt: skip
             ys = nxt
-        if _observed_sums:  # the metrics observation's sums pass at the step's end (step_before_metrics_observation)
-            sweep = self.observation_buffers.sweep
-            self._launch_sweep(ys, sweep, store_nodes=True, control=control,
-                               kernel=self.forward_kernels.wing_forward_sweep_sums)  # fmt: skip
-        else:
-            sweep = self._sweeps[3]
-            self._stage_sweep(ys, sweep, control=control)  # also the divergence check's (rk4_finish: step_ok)
+        sweep = self._sweeps[3]
+        self._stage_sweep(ys, sweep, control=control)  # also the divergence check's (rk4_finish: step_ok)
         k1, k2, k3 = self._rates
         wp.launch(self.thorax_kernels.rk4_finish, dim=B, device=dev,
                   inputs=[self.model_data, y.data, ys.data, sweep, k1, k2, k3], outputs=[state_out.data])  # fmt: skip
-
-    def step_before_metrics_observation(self, state_in: State, state_out: State) -> bool:
-        """:meth:`step`, the one before a metrics observation of ``state_out`` (:func:`run_metrics
-        <warpmoth.core.runner.run_metrics>`); True when it also did that observation's first pass.  A kinematic
-        thorax's last stage sweeps at y0 + h, the state the step ends at (p, q, eta do not move; to the quaternion's
-        renormalisation), so on the metrics path that sweep is the observation's sums pass (make_sweep_kernel
-        store = 2: also the M_j+, F_j+ and node speeds that the divergence check reads) instead of a stage sweep and a
-        sums pass: one sweep fewer a record (an instance frozen by the check is observed with the sums of y0 + h)."""
-        fused = (self._kinematic_thorax and self.integrator == "rk4"
-                 and self._metrics_observation(True, True, None))  # fmt: skip
-        self.step(state_in, state_out, _observed_sums=fused)
-        return fused
 
     ROS2_GAMMA = 1.0 + 1.0 / math.sqrt(2.0)  # L-stable ROS2 (Verwer et al. 1999)
 
@@ -334,19 +316,16 @@ class Simulator:
                 and not self._general_sweep(self.control))
 
     def observe_on_device(
-        self, state: State, internal_wrench: bool, prescribed_acceleration=None, metrics_only: bool = False,
-        sums_ready: bool = False,
-    ):  # fmt: skip
+        self, state: State, internal_wrench: bool, prescribed_acceleration=None, metrics_only: bool = False
+    ):
         """The launches of an observation into :attr:`observation_buffers` (no host copy): the sweep with node
         storage, ``observe``, optionally the Lambda sweep.  ``metrics_only``: what the scan metrics
         (kernels/metrics.py accumulate_metrics) read is all that is wanted; on CUDA the node storage and the internal
-        wrench's field are then not written (:meth:`_metrics_observation`); ``sums_ready``: the step to ``state`` did
-        the first pass (:meth:`step_before_metrics_observation` returned True)."""
+        wrench's field are then not written (:meth:`_metrics_observation`)."""
         check_state(self, state, "state")
         if self._metrics_observation(internal_wrench, metrics_only, prescribed_acceleration):
             fk, buf = self.forward_kernels, self.observation_buffers
-            if not sums_ready:
-                self._launch_sweep(state, buf.sweep, store_nodes=True, kernel=fk.wing_forward_sweep_sums)
+            self._launch_sweep(state, buf.sweep, store_nodes=True, kernel=fk.wing_forward_sweep_sums)
             wp.launch(self.thorax_kernels.observe, dim=self.model.batch, device=self.device,
                       inputs=[self.model_data, int(self.model.mode), self.control.data, state.data, buf.sweep,
                               self._prescribed], outputs=[buf.observation])  # fmt: skip
