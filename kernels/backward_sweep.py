@@ -63,7 +63,6 @@ def backward_sweep(S, grad: bool = False):
     half = S(0.5)
 
     inertial_minus_external = forward_sweep(S).inertial_minus_external  # the source of (20) (one definition)
-    node_power_terms = forward_sweep(S).node_power_terms  # added mass and strain power per node (one definition)
 
     @wp.func
     def rest_strain_power(
@@ -199,6 +198,7 @@ def backward_sweep(S, grad: bool = False):
                     Mu_i, Ma_i = node_inertias(mw, lef, area, rle, cmax, span, rho, model.chord_shape, model.aero_terms,
                                                side, S(float(i)) * dX)  # fmt: skip
                 f_i = inertial_minus_external(Mu_i, Ma_i, node_eta[b, w, i], ed, node_F[b, w, i])
+                fa = aero.added_mass_force(Ma_i, ed, node_Fav[b, w, i])
                 # pose of node i+1 in node i: T = g_i^-1 g_i+1
                 Rt = wp.transpose(Ri)
                 RT = Rt * Rn
@@ -210,11 +210,12 @@ def backward_sweep(S, grad: bool = False):
                 wt = dX
                 if i == 0:
                     wt = half * dX
+                F_add = F_add + wt * sp.wrench_to_parent(Ri, pi, fa)
+                p_add = p_add + wt * wp.dot(fa, node_eta[b, w, i])
                 xidot = node_xidot[b, w, i]
                 if passive:
                     xidot = wp.cw_mul(keep, xidot)
-                F_add, p_add, p_strain = node_power_terms(Ri, pi, Ma_i, ed, node_Fav[b, w, i], node_eta[b, w, i], lam,
-                                                          xidot, wt, F_add, p_add, p_strain)  # fmt: skip
+                p_strain = p_strain + wt * wp.dot(sp.ang(lam), xidot)
                 Rn = Ri
                 pn = pi
                 f_next = f_i

@@ -201,18 +201,6 @@ def _forward_sweep(S, grad: bool, fast_math: bool):
         return M * etadot - sp.coad(eta, (M - Ma) * eta) - F
 
     @wp.func
-    def node_power_terms(
-        R: mat33, p: vec3, Ma: mat66, etadot: vec6, fav: vec6, eta: vec6, lam: vec6, xidot: vec3, wt: S, F_add: vec6,
-        p_add: S, p_strain: S,
-    ):  # fmt: skip
-        """One node's share (trapezoid weight wt; pose (R, p) in frame j) of the wing's added-mass wrench (frame j),
-        its power, and the strain field's actuation power int Lambda K_dot (kernels/backward_sweep.py); the one
-        definition for both Lambda passes."""
-        fa = aero.added_mass_force(Ma, etadot, fav)
-        return (F_add + wt * sp.wrench_to_parent(R, p, fa), p_add + wt * wp.dot(fa, eta),
-                p_strain + wt * wp.dot(sp.ang(lam), xidot))  # fmt: skip
-
-    @wp.func
     def wing_mount(w: int, beta: S) -> mat33:
         """Fixed rotation thorax -> wing frame at r = 0: columns (s, n, a); right: (-y, x, z), left: (y, x, -z),
         tilted by beta about y."""
@@ -481,14 +469,15 @@ def _forward_sweep(S, grad: bool, fast_math: bool):
                     elif i < n_nodes - 1:
                         lam = sp.wrench_to_child(GR, Gp, F_j - prefix - half * dX * Fk)
                     prefix = prefix + weight * Fk
+                    fa = aero.added_mass_force(Ma, ed, fav)
+                    F_add = F_add + weight * sp.wrench_to_parent(GR, Gp, fa)
+                    p_add = p_add + weight * wp.dot(fa, eta)
                     xidot = vec3(
                         profile_value(kind_x, ax1, ax2, x) * hx[1],
                         profile_value(kind_y, ay1, ay2, x) * hy[1],
                         profile_value(kind_z, az1, az2, x) * hz[1],
                     )
-                    F_add, p_add, p_strain = node_power_terms(
-                        GR, Gp, Ma, ed, fav, eta, lam, xidot, weight, F_add, p_add, p_strain
-                    )
+                    p_strain = p_strain + weight * wp.dot(sp.ang(lam), xidot)  # int Lambda K_dot (imposed strains)
                     peak = sp.peak_torques(peak, lam)
                 Mj = Mj + weight * sp.congruence_pose(GR, Gp, Mu)
                 # F_gyr,j - F_ext,j accumulated together (26) - (25): one transport per node
@@ -599,7 +588,6 @@ def _forward_sweep(S, grad: bool, fast_math: bool):
         wing_forward_sweep_sums=wing_forward_sweep_sums,
         wing_internal_wrench_prefix=wing_internal_wrench_prefix,
         inertial_minus_external=inertial_minus_external,
-        node_power_terms=node_power_terms,
         make_sweep_kernel=make_sweep_kernel,  # (bench/register_probe.py: builds with wp.kernel options)
         joint_pose=joint_pose,
         chord=chord,
