@@ -118,3 +118,17 @@ def test_metrics_path_is_cuda_default(device):
     if not device.startswith("cuda"):
         pytest.skip("CUDA only")
     assert simulator("free", metrics_pass=None, device=device)._metrics_pass
+
+
+def test_prescribed_twist_by_the_metrics_path_equals_the_lambda_sweep():
+    """A moving kinematic thorax (prescribed screw motion): the metrics path as the recursion."""
+    ov = {"initial.twist": [0.3, 0.0, 0.1, 0.0, 2.0, 0.5], "initial.zero_momentum": False}
+    runs = []
+    for mp in (True, False):
+        sc = warpmoth.load_scene("hawkmoth", {**SCENE, "thorax.mode": "prescribed", **ov})
+        sim = warpmoth.Simulator(sc, batch=3, params=PARAMS)
+        sim._metrics_pass = mp
+        runs.append(sim.run_metrics(periods=1.0, record_every=3))
+    for k, v in runs[1].items():
+        v = np.asarray(v, dtype=np.float64)
+        assert np.abs(np.asarray(runs[0][k]) - v).max() <= 1e-10 * max(np.abs(v).max(), 1e-300), k
