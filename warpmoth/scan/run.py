@@ -354,9 +354,11 @@ def _local_cluster(devices: list[str]):
             )
     from distributed import LocalCluster
 
-    # the workers log errors only: a cancelled task (after an error here) is not a warning line after the error
+    # the workers log nothing below CRITICAL: a cancelled task (after an error here) is not a warning line after the
+    # error, nor a worker's failed heartbeat to a scheduler that is closing (an ERROR with a traceback, seen when a
+    # scan's error ends the cluster); a task's own error reaches this process as its exception (one error line)
     return LocalCluster(n_workers=len(devices), threads_per_worker=1, processes=True, dashboard_address=None,
-                        silence_logs=logging.ERROR)  # fmt: skip
+                        silence_logs=logging.CRITICAL)  # fmt: skip
 
 
 def _bar(progress, total, initial):
