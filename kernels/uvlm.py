@@ -185,6 +185,29 @@ def uvlm(S, fast_math: bool = False):
         return wake_pts[b, (w * N + i) * (L + 1) + r]
 
     @wp.func
+    def wake_vertex_before_convection(
+        ring_pts: wp.array2d(dtype=vec3), wake_in: wp.array2d(dtype=vec3), n_wake: int, b: int, q: int, N: int,
+        M: int, L: int,
+    ):
+        """Wake vertex q = (w N + i)(L + 1) + r of the next step before it moves, and whether it moves (1) or not
+        (0): row 0 is a placeholder, the trailing-edge ring's aft point (the next step reads the trailing edge
+        instead); row r is row r - 1 of this step; rows past the wake's end copy its last vertex and do not move.
+        The one row map of convect_wake and of the differentiable build's convect_prescribed (kernels/uvlm_grad.py)."""
+        r = q % (L + 1)
+        wi = q // (L + 1)
+        i = wi % N
+        w = wi // N
+        p = vec3()
+        moves = 0
+        if r == 0:
+            p = ring_pts[b, (w * N + i) * (M + 1) + M]
+        else:
+            p = wake_point(ring_pts, wake_in, b, w, i, wp.min(r - 1, n_wake), N, M, L)
+            if r - 1 <= n_wake:
+                moves = 1
+        return p, moves
+
+    @wp.func
     def wake_gamma_at(wake_gamma: wp.array2d(dtype=S), b: int, w: int, i: int, r: int, N: int, L: int,
                       n_wake: int) -> S:
         """Circulation of wake ring (w, i, r); zero outside the wake (i < 0, i >= N - 1, r < 0, r >= n_wake)."""
@@ -505,16 +528,8 @@ def uvlm(S, fast_math: bool = False):
         the instance's largest surface speed relative to the air) or a non-finite one flags the instance
         FLAG_DIVERGED (a wake that has blown up: it keeps moving, the host reports it)."""
         b, q = wp.tid()
-        r = q % (L + 1)
-        wi = q // (L + 1)
-        i = wi % N
-        w = wi // N
-        if r == 0:
-            wake_out[b, q] = ring_pts[b, (w * N + i) * (M + 1) + M]
-            return
-        src = wp.min(r - 1, n_wake)
-        p = wake_point(ring_pts, wake_in, b, w, i, src, N, M, L)
-        if r - 1 > n_wake:
+        p, moves = wake_vertex_before_convection(ring_pts, wake_in, n_wake, b, q, N, M, L)
+        if moves == 0:
             wake_out[b, q] = p
             return
         v = wind[b]
@@ -590,6 +605,7 @@ def uvlm(S, fast_math: bool = False):
     return types.SimpleNamespace(
         vec3=vec3, vec6=vec6, mat33=mat33, segment_velocity=segment_velocity, ring_velocity=ring_velocity,
         segment_velocity_rel=segment_velocity_rel, mat_index=mat_index, wake_point=wake_point,
+        wake_vertex_before_convection=wake_vertex_before_convection,
         wake_gamma_at=wake_gamma_at, aged_core=aged_core, ring_grid=ring_grid, panel_geometry=panel_geometry,
         influence_matrix=influence_matrix, wake_velocity_rhs=wake_velocity_rhs, panel_loads=panel_loads,
         section_loads=section_loads, total_loads=total_loads, leading_edge_points=leading_edge_points,

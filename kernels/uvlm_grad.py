@@ -45,6 +45,7 @@ def uvlm_grad(S):
     vec3 = k.vec3
     seg, wake_point, wake_gamma_at, aged_core, mat_index = (k.segment_velocity_rel, k.wake_point, k.wake_gamma_at,
                                                             k.aged_core, k.mat_index)  # fmt: skip
+    wake_vertex_before_convection = k.wake_vertex_before_convection  # the row map of convect_wake (one definition)
 
     def again(kern):
         return wp.Kernel(kern.func, key=kern.key, module=MOD)
@@ -124,16 +125,8 @@ def uvlm_grad(S):
         """kernels/uvlm.py convect_wake with free_wake = 0: row r of the next step is row r - 1 of this step moved by
         dt times the wind (row 0: the trailing edge placeholder; rows past the wake's end copy its last vertex)."""
         b, q = wp.tid()
-        r = q % (L + 1)
-        wi = q // (L + 1)
-        i = wi % N
-        w = wi // N
-        if r == 0:
-            wake_out[b, q] = ring_pts[b, (w * N + i) * (M + 1) + M]
-            return
-        src = wp.min(r - 1, n_wake)
-        p = wake_point(ring_pts, wake_in, b, w, i, src, N, M, L)
-        if r - 1 > n_wake:
+        p, moves = wake_vertex_before_convection(ring_pts, wake_in, n_wake, b, q, N, M, L)
+        if moves == 0:
             wake_out[b, q] = p
             return
         v = wind[b]
