@@ -540,17 +540,21 @@ class GradientEngine:
                         self._observe(self.x_out, rec[s0 + j + 1])
                 tape.backward()
                 _copy_grads(self.adj, self.x_in)
-        # the initial state (its zero-impulse twist) and the record at step 0
+        self._initial_adjoint(step_grads, rec.get(0))
+        return self._parameter_adjoints()
+
+    def _initial_adjoint(self, step_grads, record=None):
+        """The last piece of a backward pass: through the initial state (its zero-impulse twist) and, when given, the
+        record at step 0 (the quasi-steady engine's; the lattice engine tapes that record with its first step)."""
         for g in step_grads:
             g.zero_()
         _set_grads(self.x_in, self.adj)
         tape = _ReusedAdjointTape(self._adjoint_cache)
         with tape:
             self._initial(self.x_in)
-            if 0 in rec:
-                self._observe(self.x_in, rec[0])
+            if record is not None:
+                self._observe(self.x_in, record)
         tape.backward()
-        return self._parameter_adjoints()
 
     def _seed(self, seeds: dict[str, np.ndarray]):
         """Start of a backward pass: the sums' adjoints set to the seeds (host arrays by field), the Model, Control

@@ -533,13 +533,7 @@ class UVLMGradientEngine(GradientEngine):
                 self._step(self._seg[j], self._seg[j + 1])
             for j in reversed(range(n)):
                 self._taped_step(self._seg[j], self._lseg[j], rec.get(s0 + j), True, step_grads, s0 + j == 0)
-        for g in step_grads:
-            g.zero_()
-        _set_grads(self.x_in, self.adj)
-        tape = _ReusedAdjointTape(self._adjoint_cache)
-        with tape:
-            self._initial(self.x_in)
-        tape.backward()
+        self._initial_adjoint(step_grads)
         return self._parameter_adjoints()
 
 
