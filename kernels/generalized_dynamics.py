@@ -44,8 +44,14 @@ from .spatial import kernel_module, spatial
 from .strain_modes import strain_modes
 
 
-@functools.lru_cache(maxsize=None)
 def generalized_dynamics(S, layout: tuple, controlled: bool = False, grad: bool = False, fast_math: bool = False):
+    """The kernels of one modal layout (:func:`_generalized_dynamics`), one namespace per argument set however the
+    arguments are passed (an lru_cache keys ``f(S, l)`` and ``f(S, l, fast_math=False)`` apart: built twice)."""
+    return _generalized_dynamics(S, tuple(int(v) for v in layout), bool(controlled), bool(grad), bool(fast_math))
+
+
+@functools.lru_cache(maxsize=None)
+def _generalized_dynamics(S, layout: tuple, controlled: bool, grad: bool, fast_math: bool):
     """Kernels of one modal layout; ``controlled``: the build that reads the control input (kernels/control.py), else
     the scene's laws (the fast path, a module of its own).  ``grad``: the differentiable build (warpmoth/gradients.py;
     controlled, RK4 only, module ``..._grad``): as in kernels/forward_sweep.py, because Warp's adjoint does not run a

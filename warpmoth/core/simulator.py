@@ -91,11 +91,8 @@ class Simulator:
         dev = self.device
         # passive wings: the generalized-dynamics sweep of this modal layout (kernels/generalized_dynamics.py)
         # (numerics.fast_math: the scene-law build's fast-math module, as the stage sweep's)
-        self.modal_kernels = None
-        if self.model.passive and self.fast_math:
-            self.modal_kernels = generalized_dynamics(S, self.model.modes, fast_math=True)
-        elif self.model.passive:
-            self.modal_kernels = generalized_dynamics(S, self.model.modes)
+        passive = self.model.passive
+        self.modal_kernels = generalized_dynamics(S, self.model.modes, fast_math=self.fast_math) if passive else None
         # the kernel modules compile in parallel on first use; the general sweep (control input, modal segments of
         # passive strains) only when a passive wing needs it for its observations (or a control is engaged: lazily)
         metric_kernels(S)  # built before the load: a kernel added to a loaded module would recompile all of it
@@ -323,14 +320,8 @@ class Simulator:
         (kernels/metrics.py accumulate_metrics) read is all that is wanted; on CUDA the node storage and the internal
         wrench's field are then not written (:meth:`_metrics_observation`)."""
         check_state(self, state, "state")
-        if self._metrics_observation(internal_wrench, metrics_only, prescribed_acceleration):
-            fk, buf = self.forward_kernels, self.observation_buffers
-            self._launch_sweep(state, buf.sweep, store_nodes=True, kernel=fk.wing_forward_sweep_sums)
-            wp.launch(self.thorax_kernels.observe, dim=self.model.batch, device=self.device,
-                      inputs=[self.model_data, int(self.model.mode), self.control.data, state.data, buf.sweep,
-                              self._prescribed], outputs=[buf.observation])  # fmt: skip
-            self._launch_sweep(state, buf.sweep, store_nodes=True, kernel=fk.wing_internal_wrench_prefix)
-            return
+        metrics = self._metrics_observation(internal_wrench, metrics_only, prescribed_acceleration)
+        fk = self.forward_kernels
         B, dev = self.model.batch, self.device
         if self.aero is not None:  # the lattice's wrench at the state's time
             self.aero.ensure(state)
@@ -346,11 +337,13 @@ class Simulator:
             wp.launch(self.thorax_kernels.modal_acceleration, dim=B, device=dev,
                       inputs=[self.model_data, mode, state.data, self._sweeps[3], self._prescribed],
                       outputs=[self._qdd])  # fmt: skip
-        self._launch_sweep(state, buf.sweep, store_nodes=True)
+        self._launch_sweep(state, buf.sweep, store_nodes=True, kernel=fk.wing_forward_sweep_sums if metrics else None)
         wp.launch(self.thorax_kernels.observe, dim=B, device=dev,
                   inputs=[self.model_data, mode, self.control.data, state.data, buf.sweep, self._prescribed],
                   outputs=[buf.observation])  # fmt: skip
-        if internal_wrench:
+        if metrics:  # the internal wrench's per-wing outputs from the root (a second forward pass)
+            self._launch_sweep(state, buf.sweep, store_nodes=True, kernel=fk.wing_internal_wrench_prefix)
+        elif internal_wrench:
             bk = self.backward_kernels  # CUDA: the build that recomputes the inertias the observation did not store
             fast = self._split_sweep and not self._general_sweep(self.control)
             kernel = bk.wing_internal_wrench_recompute if fast else bk.wing_internal_wrench
